@@ -12,8 +12,10 @@ if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
 fi
 echo "[setup] creating .venv with $("$py" --version)" >&2
 "$py" -m venv .venv
-.venv/bin/python -m pip install --quiet --upgrade pip
-.venv/bin/python -m pip install --quiet -r requirements.txt
-.venv/bin/python -m pip install --quiet --no-deps -e .
+# pip warns about every unused local index location on this machine; keep real errors only.
+pipq() { .venv/bin/python -m pip install --quiet "$@" 2> >(grep -v "^WARNING: Location" >&2); }
+pipq --upgrade pip
+pipq -r requirements.txt
+pipq --no-deps -e .
 echo "$want" > "$stamp"
 echo "[setup] .venv ready" >&2
