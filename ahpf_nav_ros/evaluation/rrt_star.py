@@ -370,6 +370,7 @@ def rrt_star_trials(free_space, start, goal, alpha, beta, trials=PAPER_TRIALS,
         ``mean``, ``std`` : float, cost over the runs that reached the goal (sample
         standard deviation, ``ddof=1``; NaN when undefined); ``costs`` : ndarray, shape
         (trials,), our polyline cost per run (NaN where the goal was not reached);
+        ``ompl_costs`` : ndarray, shape (trials,), the planner's own cost (inf there);
         ``times`` : ndarray, shape (trials,), planning time per run, seconds;
         ``first_solution_times`` : ndarray, shape (trials,), seconds (NaN if none);
         ``vertices`` : ndarray of int, shape (trials,); ``failures`` : int, runs
@@ -386,6 +387,7 @@ def rrt_star_trials(free_space, start, goal, alpha, beta, trials=PAPER_TRIALS,
         'mean': float(np.mean(ok)) if len(ok) else math.nan,
         'std': float(np.std(ok, ddof=1)) if len(ok) > 1 else math.nan,
         'costs': costs,
+        'ompl_costs': np.array([r.ompl_cost for r in results]),
         'times': np.array([r.planning_time for r in results]),
         'first_solution_times': np.array([
             math.nan if r.first_solution_time is None else r.first_solution_time
