@@ -1,0 +1,243 @@
+"""sim_node: a kinematic robot simulator, so the navigation loop runs without Gazebo.
+
+Subscribes
+    ``cmd_vel`` (geometry_msgs/Twist), in the base frame. A holonomic robot uses
+    ``linear.x``, ``linear.y`` and ``angular.z``; a unicycle ``linear.x`` and
+    ``angular.z`` (a non-zero ``linear.y`` is ignored with a warning). A command older
+    than ``cmd_timeout_s`` is replaced by zero, as a motor driver's watchdog would.
+
+Publishes
+    ``odom`` (nav_msgs/Odometry) at ``rate_hz``: pose in ``odom_frame``, twist (the
+    velocity actually applied) in ``base_frame``, as REP 105 puts it.
+    ``~/collisions`` (std_msgs/UInt32, transient local): the number of collisions so far.
+
+Each step integrates the body twist exactly over the elapsed time (the SE(2)
+exponential: straight lines and circular arcs). If the step would leave the free space
+of ``workspace_file`` (inflated by its robot radius), checked at points no further apart
+than ``collision_check_step`` along the motion, the robot does not move: it stops, the
+collision is logged and counted. Further blocked steps while the command still pushes
+into the obstacle belong to the same collision and are not counted again.
+"""
+
+import math
+import sys
+
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
+import numpy as np
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import UInt32
+
+from ahpf_nav_ros.ros import conversions
+from ahpf_nav_ros.ros.parameters import declare, finite_triple, one_of, StartupError
+from ahpf_nav_ros.ros.runner import run_node
+
+ROBOT_MODELS = ('holonomic', 'unicycle')
+
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def integrate_body_twist(pose, vx, vy, omega, dt):
+    """Move a planar pose by a constant body-frame twist for ``dt`` seconds, exactly.
+
+    Parameters
+    ----------
+    pose : array_like, shape (3,)
+        ``(x, y, yaw)``, metres and radians.
+    vx, vy : float
+        Body-frame velocity (forward, left), m/s.
+    omega : float
+        Yaw rate, rad/s.
+    dt : float or ndarray, shape (M,)
+        Durations, seconds; an array gives the poses at all of them.
+
+    Returns
+    -------
+    numpy.ndarray, shape (3,) or (M, 3)
+        Poses, yaw wrapped to ``[-pi, pi)``.
+    """
+    x, y, yaw = pose
+    dt = np.asarray(dt, dtype=float)
+    dth = omega * dt
+    if abs(omega) < 1e-9:
+        # Straight line; also avoids 0/0 in the arc formula below.
+        bx, by = vx * dt, vy * dt
+    else:
+        s, c1 = np.sin(dth), 1.0 - np.cos(dth)
+        bx = (s * vx - c1 * vy) / omega
+        by = (c1 * vx + s * vy) / omega
+    c, s = math.cos(yaw), math.sin(yaw)
+    out = np.stack([x + c * bx - s * by, y + s * bx + c * by,
+                    (yaw + dth + math.pi) % (2.0 * math.pi) - math.pi], axis=-1)
+    return out
+
+
+class SimNode(Node):
+    """Kinematic holonomic or unicycle robot with obstacle collision checking.
+
+    Parameters
+    ----------
+    node_name : str
+    **kwargs
+        Passed to :class:`rclpy.node.Node`.
+
+    Raises
+    ------
+    StartupError
+        Bad parameters, an unreadable workspace file, or an initial pose outside its free
+        space.
+    """
+
+    DEFAULT_NAME = 'sim_node'
+
+    def __init__(self, node_name=DEFAULT_NAME, **kwargs):
+        super().__init__(node_name, **kwargs)
+        try:
+            self._declare_parameters()
+            self._workspace = self._load_workspace(self._workspace_file)
+            if self._workspace is not None and not self._workspace.contains(
+                    np.asarray(self._initial_pose[:2])):
+                raise StartupError(
+                    f'initial_pose {list(self._initial_pose)} is not inside the free space '
+                    f'of {self._workspace_file}')
+        except BaseException:
+            self.destroy_node()
+            raise
+        self._pose = np.array(self._initial_pose, dtype=float)
+        self._cmd = (0.0, 0.0, 0.0)
+        self._cmd_time = None
+        self._last_step = None
+        self._collisions = 0
+        self._blocked = False
+
+        self._odom_pub = self.create_publisher(Odometry, 'odom', 10)
+        self._collision_pub = self.create_publisher(UInt32, '~/collisions', LATCHED_QOS)
+        self.create_subscription(Twist, 'cmd_vel', self._on_cmd, 10)
+        self._collision_pub.publish(UInt32(data=0))
+        self._timer = self.create_timer(1.0 / self._rate, self._on_timer)
+        self.get_logger().info(
+            f'{self._model} robot at {list(self._initial_pose)}, {self._rate:g} Hz, '
+            f'workspace {self._workspace_file or "(none: no collision checking)"}')
+
+    def _declare_parameters(self):
+        self._workspace_file = declare(
+            self, 'workspace_file', '', 'Workspace YAML whose free space the robot may '
+            'not leave; empty disables collision checking.', read_only=True)
+        self._model = one_of(declare(
+            self, 'robot_model', 'holonomic', 'holonomic (uses linear.x, linear.y, '
+            'angular.z) or unicycle (linear.x, angular.z).', read_only=True,
+            constraints='holonomic or unicycle'), 'robot_model', ROBOT_MODELS)
+        self._rate = declare(
+            self, 'rate_hz', 50.0, 'Integration and odometry publishing rate, Hz.',
+            low=1.0, high=1000.0, read_only=True)
+        self._initial_pose = finite_triple(declare(
+            self, 'initial_pose', [0.0, 0.0, 0.0], 'Initial pose [x m, y m, yaw rad] in '
+            'odom_frame.', read_only=True), 'initial_pose')
+        self._odom_frame = declare(
+            self, 'odom_frame', 'odom', 'header.frame_id of the odometry.', read_only=True)
+        self._base_frame = declare(
+            self, 'base_frame', 'base_link', 'child_frame_id of the odometry.',
+            read_only=True)
+        self._cmd_timeout = declare(
+            self, 'cmd_timeout_s', 0.5, 'A velocity command older than this is replaced '
+            'by zero, s.', low=1e-3, high=60.0)
+        self._check_step = declare(
+            self, 'collision_check_step', 0.01, 'Largest spacing of the points checked '
+            'along one integration step, m.', low=1e-4, high=1.0)
+
+    @staticmethod
+    def _load_workspace(path):
+        if not path:
+            return None
+        # Imported only when needed: without a workspace the simulator is core-free.
+        from ahpf_nav_ros.core.errors import WorkspaceError
+        from ahpf_nav_ros.core.workspace import Workspace
+        try:
+            return Workspace.from_yaml(path)
+        except WorkspaceError as exc:
+            raise StartupError(f'workspace_file {path}: {exc}') from exc
+        except OSError as exc:
+            raise StartupError(f'workspace_file {path}: cannot read ({exc})') from exc
+
+    @property
+    def collisions(self):
+        """Number of collisions so far."""
+        return self._collisions
+
+    def _now(self):
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_cmd(self, msg):
+        vx, vy, wz = msg.linear.x, msg.linear.y, msg.angular.z
+        if not all(math.isfinite(v) for v in (vx, vy, wz)):
+            self.get_logger().error('cmd_vel is not finite; stopping',
+                                    throttle_duration_sec=2.0)
+            vx = vy = wz = 0.0
+        if self._model == 'unicycle' and vy != 0.0:
+            self.get_logger().warning('unicycle robot: ignoring cmd_vel.linear.y',
+                                      throttle_duration_sec=5.0)
+            vy = 0.0
+        self._cmd = (vx, vy, wz)
+        self._cmd_time = self._now()
+
+    def _on_timer(self):
+        now = self._now()
+        # Integrate over the time actually elapsed, so that odometry stamps and motion
+        # agree even when the timer is late; cap it so a long stall (a suspended process)
+        # does not teleport the robot through an obstacle check of a huge step.
+        dt = 0.0 if self._last_step is None else min(now - self._last_step,
+                                                     5.0 / self._rate)
+        self._last_step = now
+        cmd = self._cmd
+        if self._cmd_time is None or now - self._cmd_time > self._cmd_timeout:
+            cmd = (0.0, 0.0, 0.0)
+        applied = cmd
+        if dt > 0.0 and any(cmd):
+            new_pose = integrate_body_twist(self._pose, *cmd, dt)
+            if self._collision_free(cmd, dt):
+                self._pose = new_pose
+                self._blocked = False
+            else:
+                applied = (0.0, 0.0, 0.0)
+                if not self._blocked:
+                    self._blocked = True
+                    self._collisions += 1
+                    self._collision_pub.publish(UInt32(data=self._collisions))
+                    self.get_logger().error(
+                        f'collision #{self._collisions}: refusing to move from '
+                        f'({self._pose[0]:.3f}, {self._pose[1]:.3f}) to '
+                        f'({new_pose[0]:.3f}, {new_pose[1]:.3f}), outside the free space')
+        self._publish_odometry(now, applied)
+
+    def _collision_free(self, cmd, dt):
+        if self._workspace is None:
+            return True
+        vx, vy, wz = cmd
+        # Arc length bounds the distance between consecutive check points.
+        length = math.hypot(vx, vy) * dt
+        n = max(1, math.ceil(length / self._check_step))
+        poses = integrate_body_twist(self._pose, vx, vy, wz, dt * np.arange(1, n + 1) / n)
+        return bool(np.all(self._workspace.contains(poses[:, :2])))
+
+    def _publish_odometry(self, now, applied):
+        msg = Odometry()
+        msg.header.stamp = conversions.seconds_to_time(now)
+        msg.header.frame_id = self._odom_frame
+        msg.child_frame_id = self._base_frame
+        msg.pose.pose.position.x = float(self._pose[0])
+        msg.pose.pose.position.y = float(self._pose[1])
+        msg.pose.pose.orientation = conversions.quaternion_from_yaw(self._pose[2])
+        msg.twist.twist = conversions.twist(*applied)
+        self._odom_pub.publish(msg)
+
+
+def main(args=None):
+    """Run the simulator node; returns the exit status (1 if it cannot start)."""
+    return run_node(SimNode, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,286 @@
+"""Shared helpers for the ROS tests (``test/test_ros_*.py``).
+
+* Isolation: every test module gets its own ``ROS_DOMAIN_ID`` (locked with ``flock`` so
+  that concurrent pytest runs on this machine never share one), and discovery stays on
+  this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``).
+* :class:`RosHarness`: an rclpy context on that domain with a probe node spun by an
+  executor thread; waits are on conditions with a generous timeout that only guards
+  against hangs (nothing is timed).
+* :class:`NodeProcess`: a node started as a separate process (``python -m``), logs to a
+  file, stopped with SIGINT and waited for.
+* :func:`trained_policy_dir`: the paper workspace trained once per session with the fast
+  ``initial`` method.
+"""
+
+import fcntl
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PAPER_WORKSPACE = os.path.join(REPO, 'config', 'paper_workspace.yaml')
+FASTDDS_PROFILE = os.path.join(REPO, 'config', 'fastdds_localhost.xml')
+
+#: Upper bound for any wait in the tests: a guard against hangs, not a measurement.
+WAIT_S = 30.0
+
+# Before rclpy creates any participant in this process.
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+os.environ.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', FASTDDS_PROFILE)
+
+_held_locks = []
+
+
+def allocate_domain_id():
+    """Return a ROS domain id in 1..100 that no other process of this machine holds.
+
+    The id is locked (``flock`` on a file in the temp directory) until this process
+    exits; the first id tried depends on the pid so that parallel runs rarely probe the
+    same ones.
+    """
+    lock_dir = os.path.join(os.environ.get('TMPDIR', '/tmp'), 'ahpf_nav_ros_domains')
+    os.makedirs(lock_dir, exist_ok=True)
+    first = (os.getpid() * 7 + len(_held_locks) * 13) % 100
+    for k in range(100):
+        domain = (first + k) % 100 + 1
+        fd = os.open(os.path.join(lock_dir, f'{domain}.lock'), os.O_CREAT | os.O_RDWR)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue
+        _held_locks.append(fd)
+        return domain
+    raise RuntimeError('no free ROS domain id in 1..100')
+
+
+def ros_env(domain_id):
+    """Environment for a node process on ``domain_id``: localhost discovery, our code."""
+    env = dict(os.environ)
+    env.update({
+        'ROS_DOMAIN_ID': str(domain_id),
+        'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+        'RMW_IMPLEMENTATION': os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp'),
+        'FASTRTPS_DEFAULT_PROFILES_FILE': FASTDDS_PROFILE,
+        'PYTHONUNBUFFERED': '1',
+        'PYTHONPATH': os.pathsep.join([REPO] + [p for p in env.get('PYTHONPATH', '').split(
+            os.pathsep) if p]),
+    })
+    # Colour codes would only clutter the captured logs.
+    env['RCUTILS_COLORIZED_OUTPUT'] = '0'
+    return env
+
+
+def wait_until(predicate, timeout=WAIT_S, interval=0.01):
+    """Poll ``predicate()`` until it is truthy; return its last value (falsy on timeout)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value or time.monotonic() > deadline:
+            return value
+        time.sleep(interval)
+
+
+class Collector:
+    """Messages of one topic, recorded with their receipt time (``time.monotonic``)."""
+
+    def __init__(self, node, msg_type, topic, qos=10):
+        self.lock = threading.Lock()
+        self.messages = []
+        self.times = []
+        self.subscription = node.create_subscription(msg_type, topic, self._on_msg, qos)
+
+    def _on_msg(self, msg):
+        with self.lock:
+            self.messages.append(msg)
+            self.times.append(time.monotonic())
+
+    def snapshot(self):
+        """A copy of the messages received so far."""
+        with self.lock:
+            return list(self.messages)
+
+    def count(self):
+        with self.lock:
+            return len(self.messages)
+
+    def last(self):
+        with self.lock:
+            return self.messages[-1] if self.messages else None
+
+    def wait_for(self, predicate=lambda msg: True, start=0, timeout=WAIT_S):
+        """Wait for a message with index >= ``start`` satisfying ``predicate``.
+
+        Returns
+        -------
+        (int, msg) or (None, None)
+            Its index and the message, or Nones on timeout.
+        """
+        found = [None, None]
+
+        def check():
+            with self.lock:
+                for k in range(max(start, 0), len(self.messages)):
+                    if predicate(self.messages[k]):
+                        found[:] = [k, self.messages[k]]
+                        return True
+            return False
+
+        wait_until(check, timeout)
+        return tuple(found)
+
+
+class RosHarness:
+    """An rclpy context on its own domain, with a probe node spun in a thread.
+
+    Parameters
+    ----------
+    domain_id : int
+    name : str
+        Name of the probe node.
+    """
+
+    def __init__(self, domain_id, name='probe'):
+        import rclpy
+        from rclpy.executors import MultiThreadedExecutor
+
+        self.domain_id = domain_id
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
+        self.executor.add_node(self.node)
+        self._nodes = [self.node]
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        from rclpy.executors import ExternalShutdownException
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        try:
+            self.executor.spin()
+        except (ExternalShutdownException, _rclpy.RCLError):
+            # Raised when the context is shut down under the spinning executor.
+            pass
+
+    def add_node(self, node):
+        """Spin another node (created with ``context=harness.context``) in the thread."""
+        self.executor.add_node(node)
+        self._nodes.append(node)
+        return node
+
+    def collect(self, msg_type, topic, qos=10):
+        """A :class:`Collector` on the probe node."""
+        return Collector(self.node, msg_type, topic, qos)
+
+    def publisher(self, msg_type, topic, qos=10):
+        return self.node.create_publisher(msg_type, topic, qos)
+
+    def close(self):
+        """Stop the executor, join its thread, destroy the nodes, shut the context down."""
+        self.executor.shutdown()
+        self._thread.join(timeout=WAIT_S)
+        for node in self._nodes:
+            node.destroy_node()
+        self.context.try_shutdown()
+
+
+class NodeProcess:
+    """One of the package's nodes run as a separate process.
+
+    Parameters
+    ----------
+    module : str
+        E.g. ``'ahpf_nav_ros.ros.sim_node'``; run as ``python -m module``.
+    domain_id : int
+    log_path : str
+        stdout and stderr go here (read with :meth:`output`).
+    params : dict, optional
+        ``-p name:=value`` arguments; values are rendered as YAML scalars / lists.
+    args : list of str, optional
+        Extra ``--ros-args`` arguments (remaps, ``--params-file``).
+    """
+
+    def __init__(self, module, domain_id, log_path, params=None, args=()):
+        cmd = [sys.executable, '-m', module, '--ros-args']
+        for name, value in (params or {}).items():
+            cmd += ['-p', f'{name}:={yaml_value(value)}']
+        cmd += list(args)
+        self.cmd = cmd
+        self.log_path = log_path
+        self._log = open(log_path, 'wb')
+        self.proc = subprocess.Popen(cmd, env=ros_env(domain_id), stdout=self._log,
+                                     stderr=subprocess.STDOUT, cwd=REPO)
+
+    def output(self):
+        """Everything the process wrote so far."""
+        self._log.flush()
+        with open(self.log_path, encoding='utf-8', errors='replace') as f:
+            return f.read()
+
+    def running(self):
+        return self.proc.poll() is None
+
+    def wait(self, timeout=WAIT_S):
+        """Wait for the process to exit by itself; return its exit status."""
+        try:
+            return self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.stop()
+            raise
+
+    def stop(self, timeout=10.0):
+        """SIGINT (a clean rclpy shutdown), then SIGKILL if it does not exit; the status."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()
+        return self.proc.returncode
+
+
+def yaml_value(value):
+    """Render a Python value for ``-p name:=value`` (parsed as YAML by rcl)."""
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, (list, tuple)):
+        return '[' + ', '.join(yaml_value(v) for v in value) + ']'
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+_trained = {}
+
+
+@pytest.fixture(scope='session')
+def trained_policy_dir(tmp_path_factory):
+    """The paper workspace trained once per session (``method='initial'``): its directory.
+
+    Test modules import this fixture; pytest then makes one fixture definition per
+    module, so the result is memoised here to train only once per session.
+    """
+    if 'dir' not in _trained:
+        from ahpf_nav_ros.core.pipeline import train_workspace
+        from ahpf_nav_ros.core.workspace import Workspace
+
+        out = tmp_path_factory.mktemp('ros_policy')
+        train_workspace(Workspace.from_yaml(PAPER_WORKSPACE), str(out), method='initial')
+        _trained['dir'] = str(out)
+    return _trained['dir']
+
+
+@pytest.fixture(scope='module')
+def domain_id():
+    """A ROS domain id of this test module's own."""
+    return allocate_domain_id()

@@ -1,0 +1,107 @@
+"""sim_node: kinematics, odometry messages and collision refusal, through real DDS."""
+
+import math
+
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import UInt32
+
+from ahpf_nav_ros.core.workspace import Workspace
+from ahpf_nav_ros.ros import conversions as cv
+from ahpf_nav_ros.ros.parameters import StartupError
+from ahpf_nav_ros.ros.sim_node import SimNode
+from ros_testing import domain_id, PAPER_WORKSPACE, RosHarness, wait_until  # noqa: F401
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+@pytest.fixture(scope='module')
+def harness(domain_id):  # noqa: F811
+    h = RosHarness(domain_id)
+    yield h
+    h.close()
+
+
+def _sim(harness, name, **params):
+    overrides = [Parameter(k, value=v) for k, v in params.items()]
+    return harness.add_node(SimNode(context=harness.context, namespace=name,
+                                    parameter_overrides=overrides))
+
+
+def _drive(harness, name, twist, until):
+    """Publish ``twist`` to /name/cmd_vel at ~50 Hz until ``until()`` holds."""
+    pub = harness.publisher(Twist, f'/{name}/cmd_vel')
+    assert wait_until(lambda: pub.get_subscription_count() > 0)
+
+    def step():
+        pub.publish(twist)
+        return until()
+    return wait_until(step, interval=0.02)
+
+
+def _pose(msg):
+    return cv.pose_from_odometry(msg)
+
+
+def test_holonomic_motion_in_base_frame(harness):
+    _sim(harness, 'holo', initial_pose=[1.0, 1.0, math.pi / 2], rate_hz=50.0)
+    odom = harness.collect(Odometry, '/holo/odom')
+    _, first = odom.wait_for()
+    assert first is not None
+    assert first.header.frame_id == 'odom' and first.child_frame_id == 'base_link'
+    np.testing.assert_allclose(_pose(first), [1.0, 1.0, math.pi / 2], atol=1e-9)
+    # Forward in the base frame of a robot facing +y is +y in the world.
+    cmd = cv.twist(0.5, 0.0, 0.0)
+    assert _drive(harness, 'holo', cmd, lambda: _pose(odom.last())[1] > 1.5)
+    last = odom.last()
+    x, y, yaw = _pose(last)
+    assert x == pytest.approx(1.0, abs=1e-9) and yaw == pytest.approx(math.pi / 2)
+    assert last.twist.twist.linear.x == pytest.approx(0.5)
+    # Odometry stamps advance with the motion: displacement = speed * elapsed stamp time.
+    msgs = odom.snapshot()
+    moving = [m for m in msgs if m.twist.twist.linear.x > 0]
+    t0, t1 = (cv.time_to_seconds(m.header.stamp) for m in (moving[0], moving[-1]))
+    y0 = _pose(moving[0])[1]
+    assert _pose(moving[-1])[1] - y0 == pytest.approx(0.5 * (t1 - t0), rel=0.05)
+
+
+def test_unicycle_ignores_sideways_command_and_turns(harness):
+    _sim(harness, 'uni', robot_model='unicycle', initial_pose=[2.0, 1.0, 0.0])
+    odom = harness.collect(Odometry, '/uni/odom')
+    assert odom.wait_for()[1] is not None
+    cmd = cv.twist(0.0, 0.7, 1.0)
+    assert _drive(harness, 'uni', cmd, lambda: _pose(odom.last())[2] > 1.0)
+    x, y, _ = _pose(odom.last())
+    assert (x, y) == pytest.approx((2.0, 1.0), abs=1e-9)
+
+
+def test_refuses_to_enter_an_obstacle_and_counts_the_collision(harness):
+    # Below the wall (y in [2.35, 2.65] for x < 1.9), driving up into it.
+    _sim(harness, 'coll', workspace_file=PAPER_WORKSPACE, initial_pose=[1.0, 2.0, 0.0])
+    odom = harness.collect(Odometry, '/coll/odom')
+    collisions = harness.collect(UInt32, '/coll/sim_node/collisions', LATCHED)
+    assert collisions.wait_for(lambda m: m.data == 0)[1] is not None
+    assert _drive(harness, 'coll', cv.twist(0.0, 1.0, 0.0),
+                  lambda: collisions.last().data >= 1)
+    stopped = odom.wait_for(lambda m: m.twist.twist.linear.y == 0.0, start=odom.count())[1]
+    assert stopped is not None
+    ws = Workspace.from_yaml(PAPER_WORKSPACE)
+    xy = np.array([_pose(m)[:2] for m in odom.snapshot()])
+    assert np.all(ws.contains(xy))
+    assert 2.2 < _pose(stopped)[1] < 2.35
+    # Still pushing: the same contact, not a new collision.
+    assert _drive(harness, 'coll', cv.twist(0.0, 1.0, 0.0),
+                  lambda: odom.count() > len(xy) + 10)
+    assert collisions.last().data == 1
+
+
+def test_rejects_an_initial_pose_inside_an_obstacle(harness):
+    with pytest.raises(StartupError, match='initial_pose'):
+        SimNode(context=harness.context, namespace='bad', parameter_overrides=[
+            Parameter('workspace_file', value=PAPER_WORKSPACE),
+            Parameter('initial_pose', value=[2.8, 2.0, 0.0])])
