@@ -1,0 +1,178 @@
+"""Trainer settings: every knob with its documented default.
+
+A workspace file's ``training:`` mapping overrides these by name; unknown keys and
+wrong types are rejected with a :class:`~ahpf_nav_ros.core.errors.WorkspaceError`.
+"""
+
+from dataclasses import asdict, dataclass, fields
+
+from ahpf_nav_ros.core.errors import WorkspaceError
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    """Settings of the basis, the safe initial policy and the optimiser.
+
+    Attributes
+    ----------
+    basis_kind : str
+        ``'panel'`` (uniform line sources, default) or ``'point'`` (point sources).
+    panel_length : float
+        Target boundary panel length ``h`` in metres.
+    panel_offset : float
+        Outward offset of each source copy, as a fraction of ``h``.
+    panel_end_trim : float
+        How much each source copy is shortened at both ends, as a fraction of the
+        offset, so that no source end lies on a neighbouring edge at a corner.
+    rbf_grid : int
+        RBF centres per axis over each waypoint region (``rbf_grid**2`` in all).
+    rbf_overlap : float
+        Value ``c`` at which two neighbouring RBFs overlap at their midpoint.
+    safety_points_per_panel : int
+        Constraint points per panel, including points near both panel ends.
+    safety_margin : float
+        Required inward speed ``n . u`` at constraint points, m/s.
+    dense_factor : int
+        Dense safety check: boundary points per constraint point.
+    dense_goal_grid : int
+        Dense safety check: goals per axis over each region.
+    cutting_plane_rounds : int
+        How often the initial QP is re-solved with the dense check's violations added.
+    ridge : float
+        Ridge weight on ``W`` in the constrained fits (the basis is nearly collinear).
+    rollout_max_time : float
+        Simulated time after which a rollout counts as timed out, s.
+    rollout_max_step : float
+        Largest distance a rollout moves in one step, m.
+    rollout_max_dt : float
+        Largest rollout time step, s.
+    rollout_tolerance : float
+        Distance to the goal at which a rollout stops and the exact tail is added, m.
+    method : str
+        Policy improvement: ``'qp'`` (exact constrained least squares), ``'pgd'`` (the
+        paper's projected gradient descent) or ``'initial'`` (no optimisation).
+    warm_start : str
+        ``'eikonal'`` (fit the optimal field of V* first) or ``'min_norm'``.
+    iterations : int
+        Policy-iteration rounds (each is one evaluation and one improvement).
+    damping : float
+        ``eta`` in ``W <- (1 - eta) W + eta W_new``.
+    speed_cap : float
+        Target speed cap, as a multiple of ``sqrt(alpha / beta) r``.
+    grid_spacing : float
+        Spacing of the free-space grid on which ``grad V`` is fitted, m.
+    boundary_starts : int
+        Rollout start points along the boundary per evaluation.
+    pgd_steps_per_refresh : int
+        PGD steps per refresh of ``grad V`` (the paper's ``k``).
+    pgd_rho : float
+        ADADELTA decay rate of the PGD learning rate.
+    pgd_eps : float
+        ADADELTA constant of the PGD learning rate.
+    pgd_projection_sweeps : int
+        Cyclic-projection sweeps per PGD step.
+    pgd_batch : int
+        Neighbouring boundary starts per PGD mini-batch.
+    vstar_resolution : float
+        Fast-marching grid spacing for V*, m.
+    """
+
+    basis_kind: str = 'panel'
+    panel_length: float = 0.25
+    panel_offset: float = 0.4
+    panel_end_trim: float = 0.5
+    rbf_grid: int = 3
+    rbf_overlap: float = 0.6
+    safety_points_per_panel: int = 4
+    safety_margin: float = 0.05
+    dense_factor: int = 10
+    dense_goal_grid: int = 7
+    cutting_plane_rounds: int = 4
+    ridge: float = 1e-6
+    rollout_max_time: float = 60.0
+    rollout_max_step: float = 0.02
+    rollout_max_dt: float = 0.05
+    rollout_tolerance: float = 1e-3
+    method: str = 'qp'
+    warm_start: str = 'eikonal'
+    iterations: int = 6
+    damping: float = 0.5
+    speed_cap: float = 3.0
+    grid_spacing: float = 0.1
+    boundary_starts: int = 64
+    pgd_steps_per_refresh: int = 5
+    pgd_rho: float = 0.95
+    pgd_eps: float = 1e-6
+    pgd_projection_sweeps: int = 20
+    pgd_batch: int = 16
+    vstar_resolution: float = 0.02
+
+    @classmethod
+    def from_dict(cls, data, key='training'):
+        """Build a config from overrides, rejecting unknown keys and bad values.
+
+        Parameters
+        ----------
+        data : dict or None
+            Overrides by field name.
+        key : str
+            Name of the mapping in the file, used in error messages.
+
+        Returns
+        -------
+        TrainingConfig
+        """
+        if data is None:
+            data = {}
+        if not isinstance(data, dict):
+            raise WorkspaceError(key, f'must be a mapping, got {type(data).__name__}')
+        known = {f.name: f for f in fields(cls)}
+        values = {}
+        for name, value in data.items():
+            if name not in known:
+                raise WorkspaceError(f'{key}.{name}', f'unknown key (known: {sorted(known)})')
+            default = known[name].default
+            if isinstance(default, str):
+                if not isinstance(value, str):
+                    raise WorkspaceError(f'{key}.{name}', 'must be a string')
+            elif isinstance(default, int):
+                if isinstance(value, bool) or not isinstance(value, int):
+                    raise WorkspaceError(f'{key}.{name}', 'must be an integer')
+            elif isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise WorkspaceError(f'{key}.{name}', 'must be a number')
+            values[name] = type(default)(value)
+        config = cls(**values)
+        config.validate(key)
+        return config
+
+    def validate(self, key='training'):
+        """Check ranges; raise :class:`WorkspaceError` naming the field."""
+        choices = {'basis_kind': ('panel', 'point'), 'method': ('qp', 'pgd', 'initial'),
+                   'warm_start': ('eikonal', 'min_norm')}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise WorkspaceError(f'{key}.{name}', f'must be one of {allowed}')
+        positive = ('panel_length', 'panel_offset', 'safety_margin', 'rollout_max_time',
+                    'rollout_max_step', 'rollout_max_dt', 'rollout_tolerance', 'speed_cap',
+                    'grid_spacing', 'vstar_resolution', 'pgd_eps')
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise WorkspaceError(f'{key}.{name}', 'must be positive')
+        for name in ('rbf_overlap', 'damping', 'pgd_rho'):
+            if not 0 < getattr(self, name) < 1 + (name == 'damping'):
+                raise WorkspaceError(f'{key}.{name}', 'must lie in (0, 1)')
+        if not 0 <= self.panel_end_trim < 1:
+            raise WorkspaceError(f'{key}.panel_end_trim', 'must lie in [0, 1)')
+        if self.ridge < 0:
+            raise WorkspaceError(f'{key}.ridge', 'must be non-negative')
+        minimum = {'rbf_grid': 1, 'safety_points_per_panel': 2, 'dense_factor': 1,
+                   'dense_goal_grid': 2, 'cutting_plane_rounds': 0, 'iterations': 0,
+                   'boundary_starts': 4, 'pgd_steps_per_refresh': 1,
+                   'pgd_projection_sweeps': 1, 'pgd_batch': 1}
+        for name, low in minimum.items():
+            if getattr(self, name) < low:
+                raise WorkspaceError(f'{key}.{name}', f'must be at least {low}')
+
+    def to_dict(self):
+        """Return every setting as a plain dict (JSON-serialisable)."""
+        return asdict(self)

@@ -1,0 +1,447 @@
+"""The workspace: boundary, obstacles, disk-robot inflation and waypoint regions.
+
+A workspace is read from YAML (see ``config/paper_workspace.yaml``)::
+
+    name: paper_synthetic
+    robot_radius: 0.0
+    boundary: [[0, 0], [5, 0], [5, 5], [0, 5]]
+    obstacles: [[[0.0, 2.35], [1.9, 2.35], [1.9, 2.65], [0.0, 2.65]], ...]
+    waypoints: [{id: 1, center: [4.0, 1.0], size: [0.4, 0.4]}, ...]
+    cost: {alpha: 0.5, beta: 0.5}
+    training: {}
+
+or with ``map: FILE.yaml`` (a Nav2 ``map_server`` map) instead of ``boundary`` and
+``obstacles``. Every malformed file raises :class:`WorkspaceError` naming the key.
+
+The disk robot is handled by inflation: the outer boundary is shrunk and every obstacle
+grown by ``robot_radius`` with mitred joins. A mitred offset contains the round
+(Minkowski) one, so the inflated free space is conservative, and it keeps polygon
+corners as single vertices, which keeps the boundary panels few and regular.
+"""
+
+import hashlib
+import json
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+import yaml
+from shapely.geometry import MultiPolygon, Polygon, box
+from shapely.geometry.polygon import orient
+from shapely.ops import unary_union
+from shapely.validation import explain_validity
+
+from ahpf_nav_ros.core.config import TrainingConfig
+from ahpf_nav_ros.core.errors import WorkspaceError
+
+_TOP_KEYS = ('name', 'robot_radius', 'boundary', 'obstacles', 'map', 'map_options',
+             'map_source', 'waypoints', 'cost', 'training')
+_WAYPOINT_KEYS = ('id', 'center', 'size')
+_MITRE_LIMIT = 2.0
+
+
+def as_points(points):
+    """Normalise array-like input to a float ``(N, 2)`` array.
+
+    Parameters
+    ----------
+    points : array_like, shape (2,) or (N, 2)
+        Positions in metres.
+
+    Returns
+    -------
+    pts : ndarray, shape (N, 2)
+    single : bool
+        True when the input was a single ``(2,)`` point.
+    """
+    pts = np.asarray(points, dtype=float)
+    single = pts.ndim == 1
+    pts = np.atleast_2d(pts)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ValueError(f'points must have shape (2,) or (N, 2), got {np.shape(points)}')
+    return pts, single
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """A rectangular waypoint region ``S_i``.
+
+    Attributes
+    ----------
+    id : int
+        Waypoint identifier from the workspace file.
+    center : ndarray, shape (2,)
+        Region centre, metres.
+    size : ndarray, shape (2,)
+        Region width and height, metres.
+    """
+
+    id: int
+    center: np.ndarray
+    size: np.ndarray
+
+    @property
+    def lower(self):
+        """Lower-left corner, shape (2,), metres."""
+        return self.center - self.size / 2
+
+    @property
+    def upper(self):
+        """Upper-right corner, shape (2,), metres."""
+        return self.center + self.size / 2
+
+    @property
+    def region(self):
+        """The region as a shapely box."""
+        return box(*self.lower, *self.upper)
+
+    def contains(self, points):
+        """Whether points lie in the (closed) region.
+
+        Parameters
+        ----------
+        points : array_like, shape (2,) or (N, 2)
+
+        Returns
+        -------
+        bool or ndarray of bool, shape (N,)
+        """
+        pts, single = as_points(points)
+        inside = np.all((pts >= self.lower) & (pts <= self.upper), axis=1)
+        return bool(inside[0]) if single else inside
+
+    def to_dict(self):
+        """Plain-dict form as in the workspace file."""
+        return {'id': self.id, 'center': self.center.tolist(), 'size': self.size.tolist()}
+
+
+def _number(value, key, positive=False, non_negative=False):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise WorkspaceError(key, f'must be a number, got {type(value).__name__}')
+    value = float(value)
+    if not math.isfinite(value):
+        raise WorkspaceError(key, 'must be finite')
+    if positive and value <= 0:
+        raise WorkspaceError(key, f'must be positive, got {value}')
+    if non_negative and value < 0:
+        raise WorkspaceError(key, f'must be non-negative, got {value}')
+    return value
+
+
+def _pair(value, key):
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
+        raise WorkspaceError(key, 'must be a pair [x, y] of numbers')
+    return np.array([_number(v, f'{key}[{i}]') for i, v in enumerate(value)])
+
+
+def _polygon(value, key):
+    if not isinstance(value, (list, tuple)):
+        raise WorkspaceError(key, 'must be a list of [x, y] vertices')
+    if len(value) < 3:
+        raise WorkspaceError(key, f'a polygon needs at least 3 vertices, got {len(value)}')
+    coords = [_pair(v, f'{key}[{i}]') for i, v in enumerate(value)]
+    poly = Polygon(coords)
+    if poly.area <= 1e-12:
+        raise WorkspaceError(key, 'polygon is degenerate (zero area)')
+    if not poly.is_valid:
+        raise WorkspaceError(key, f'polygon is invalid: {explain_validity(poly)} '
+                             '(self-intersecting or repeated edges)')
+    return orient(poly, 1.0)
+
+
+def _ring_coords(ring):
+    coords = np.asarray(ring.coords)[:-1]
+    return [[float(x), float(y)] for x, y in coords]
+
+
+class Workspace:
+    """A bounded 2-D workspace with obstacles, a disk robot and waypoint regions.
+
+    Parameters
+    ----------
+    name : str
+        Workspace name.
+    boundary : shapely.geometry.Polygon
+        Outer boundary (raw, before inflation), metres.
+    obstacles : list of shapely.geometry.Polygon
+        Obstacles (raw), metres; they may touch or cross the boundary.
+    waypoints : list of Waypoint
+        The waypoint regions.
+    robot_radius : float
+        Disk-robot radius, metres.
+    alpha, beta : float
+        Cost weights of ``J = int alpha r^2 + beta |u|^2 dt``.
+    training : dict, optional
+        Raw overrides of :class:`TrainingConfig`.
+    map_source : dict, optional
+        Where the geometry came from when read from an occupancy map (informational).
+    """
+
+    def __init__(self, name, boundary, obstacles, waypoints, robot_radius=0.0,
+                 alpha=0.5, beta=0.5, training=None, map_source=None):
+        self.name = str(name)
+        self.boundary = orient(boundary, 1.0)
+        self.obstacles = [orient(o, 1.0) for o in obstacles]
+        self.waypoints = list(waypoints)
+        self.robot_radius = float(robot_radius)
+        self.alpha = float(alpha)
+        self.beta = float(beta)
+        self.training = dict(training or {})
+        self.map_source = dict(map_source) if map_source else None
+        self.training_config = TrainingConfig.from_dict(self.training)
+        self.free_space = self._inflate()
+        self._prepared = shapely.prepare(self.free_space) or self.free_space
+        self._check_waypoints()
+
+    def _inflate(self):
+        radius = self.robot_radius
+        outer = self.boundary
+        blocked = unary_union(self.obstacles) if self.obstacles else None
+        if radius > 0:
+            outer = outer.buffer(-radius, join_style='mitre', mitre_limit=_MITRE_LIMIT)
+            if blocked is not None:
+                blocked = blocked.buffer(radius, join_style='mitre', mitre_limit=_MITRE_LIMIT)
+        free = outer.difference(blocked) if blocked is not None else outer
+        # Snap away slivers that boolean operations leave at touching edges.
+        free = free.buffer(0)
+        if free.is_empty:
+            raise WorkspaceError('robot_radius' if radius > 0 else 'obstacles',
+                                 'no free space is left')
+        parts = list(free.geoms) if isinstance(free, MultiPolygon) else [free]
+        parts = [p for p in parts if p.area > 1e-9]
+        holders = set()
+        for wp in self.waypoints:
+            for k, part in enumerate(parts):
+                if part.contains(shapely.Point(wp.center)):
+                    holders.add(k)
+        if len(holders) > 1:
+            raise WorkspaceError('waypoints', 'the waypoints lie in different connected parts '
+                                 'of the free space; no path joins them')
+        keep = parts[holders.pop()] if holders else max(parts, key=lambda p: p.area)
+        return orient(keep, 1.0)
+
+    def _check_waypoints(self):
+        if not self.waypoints:
+            raise WorkspaceError('waypoints', 'at least one waypoint is required')
+        seen = set()
+        for i, wp in enumerate(self.waypoints):
+            if wp.id in seen:
+                raise WorkspaceError(f'waypoints[{i}].id', f'duplicate id {wp.id}')
+            seen.add(wp.id)
+            if not self.free_space.contains(wp.region):
+                raise WorkspaceError(
+                    f'waypoints[{i}]', f'region of waypoint {wp.id} is not fully inside the '
+                    f'free space (after inflation by robot_radius={self.robot_radius})')
+        for i, a in enumerate(self.waypoints):
+            for j in range(i + 1, len(self.waypoints)):
+                b = self.waypoints[j]
+                if a.region.intersects(b.region):
+                    raise WorkspaceError(f'waypoints[{j}]', f'region of waypoint {b.id} '
+                                         f'overlaps the region of waypoint {a.id}')
+
+    # ------------------------------------------------------------------ loading
+
+    @classmethod
+    def from_yaml(cls, path):
+        """Load and validate a workspace file.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            YAML workspace file; ``map:`` paths are relative to it.
+
+        Returns
+        -------
+        Workspace
+        """
+        path = os.fspath(path)
+        try:
+            with open(path, encoding='utf-8') as stream:
+                data = yaml.safe_load(stream)
+        except OSError as exc:
+            raise WorkspaceError('file', f'cannot read {path}: {exc.strerror}') from exc
+        except yaml.YAMLError as exc:
+            raise WorkspaceError('file', f'{path} is not valid YAML: {exc}') from exc
+        return cls.from_dict(data, base_dir=os.path.dirname(os.path.abspath(path)))
+
+    @classmethod
+    def from_dict(cls, data, base_dir=None):
+        """Build a workspace from the parsed YAML mapping (see the module docstring).
+
+        Parameters
+        ----------
+        data : dict
+            The parsed file.
+        base_dir : str, optional
+            Directory that relative ``map:`` paths are resolved against.
+
+        Returns
+        -------
+        Workspace
+        """
+        if not isinstance(data, dict):
+            raise WorkspaceError('file', 'the top level must be a mapping')
+        for key in data:
+            if key not in _TOP_KEYS:
+                raise WorkspaceError(str(key), f'unknown key (known: {", ".join(_TOP_KEYS)})')
+        name = data.get('name', 'workspace')
+        if not isinstance(name, str) or not name:
+            raise WorkspaceError('name', 'must be a non-empty string')
+        radius = _number(data.get('robot_radius', 0.0), 'robot_radius', non_negative=True)
+        cost = data.get('cost', {}) or {}
+        if not isinstance(cost, dict):
+            raise WorkspaceError('cost', 'must be a mapping {alpha, beta}')
+        for key in cost:
+            if key not in ('alpha', 'beta'):
+                raise WorkspaceError(f'cost.{key}', 'unknown key (known: alpha, beta)')
+        alpha = _number(cost.get('alpha', 0.5), 'cost.alpha', positive=True)
+        beta = _number(cost.get('beta', 0.5), 'cost.beta', positive=True)
+        training = data.get('training', {}) or {}
+        TrainingConfig.from_dict(training)
+        waypoints = cls._parse_waypoints(data.get('waypoints'))
+
+        map_source = data.get('map_source')
+        if 'map' in data:
+            if 'boundary' in data or 'obstacles' in data:
+                raise WorkspaceError('map', 'give either map or boundary/obstacles, not both')
+            boundary, obstacles, map_source = cls._from_map(data, base_dir, waypoints)
+        else:
+            if 'map_options' in data:
+                raise WorkspaceError('map_options', 'only valid together with map')
+            if 'boundary' not in data:
+                raise WorkspaceError('boundary', 'required (or give map: FILE.yaml)')
+            boundary = _polygon(data['boundary'], 'boundary')
+            raw = data.get('obstacles', []) or []
+            if not isinstance(raw, list):
+                raise WorkspaceError('obstacles', 'must be a list of polygons')
+            obstacles = []
+            for i, item in enumerate(raw):
+                poly = _polygon(item, f'obstacles[{i}]')
+                if not poly.intersects(boundary):
+                    raise WorkspaceError(f'obstacles[{i}]', 'lies entirely outside the boundary')
+                obstacles.append(poly)
+        return cls(name, boundary, obstacles, waypoints, robot_radius=radius, alpha=alpha,
+                   beta=beta, training=training, map_source=map_source)
+
+    @staticmethod
+    def _parse_waypoints(raw):
+        if not isinstance(raw, list) or not raw:
+            raise WorkspaceError('waypoints', 'required: a non-empty list of '
+                                 '{id, center, size}')
+        waypoints = []
+        for i, item in enumerate(raw):
+            key = f'waypoints[{i}]'
+            if not isinstance(item, dict):
+                raise WorkspaceError(key, 'must be a mapping {id, center, size}')
+            for k in item:
+                if k not in _WAYPOINT_KEYS:
+                    raise WorkspaceError(f'{key}.{k}', 'unknown key (known: id, center, size)')
+            for k in _WAYPOINT_KEYS:
+                if k not in item:
+                    raise WorkspaceError(f'{key}.{k}', 'required')
+            wid = item['id']
+            if isinstance(wid, bool) or not isinstance(wid, int):
+                raise WorkspaceError(f'{key}.id', 'must be an integer')
+            center = _pair(item['center'], f'{key}.center')
+            size = _pair(item['size'], f'{key}.size')
+            if np.any(size <= 0):
+                raise WorkspaceError(f'{key}.size', 'both sides must be positive')
+            waypoints.append(Waypoint(int(wid), center, size))
+        return waypoints
+
+    @staticmethod
+    def _from_map(data, base_dir, waypoints):
+        from ahpf_nav_ros.core import occupancy_map
+
+        rel = data['map']
+        if not isinstance(rel, str) or not rel:
+            raise WorkspaceError('map', 'must be the path of a map_server YAML file')
+        path = rel if os.path.isabs(rel) else os.path.join(base_dir or os.getcwd(), rel)
+        options = data.get('map_options', {}) or {}
+        if not isinstance(options, dict):
+            raise WorkspaceError('map_options', 'must be a mapping')
+        keep = np.array([wp.center for wp in waypoints])
+        boundary, holes = occupancy_map.free_space_from_map(path, keep, **options)
+        with open(path, 'rb') as stream:
+            digest = hashlib.sha256(stream.read()).hexdigest()
+        return boundary, holes, {'map': rel, 'map_sha256': digest, 'map_options': options}
+
+    # ------------------------------------------------------------------ queries
+
+    @property
+    def bounds(self):
+        """``(xmin, ymin, xmax, ymax)`` of the free space, metres."""
+        return tuple(float(v) for v in self.free_space.bounds)
+
+    @property
+    def waypoint_ids(self):
+        """Waypoint ids in file order."""
+        return [wp.id for wp in self.waypoints]
+
+    def waypoint(self, wid):
+        """The waypoint with id ``wid``; KeyError if there is none."""
+        for wp in self.waypoints:
+            if wp.id == wid:
+                return wp
+        raise KeyError(f'no waypoint with id {wid} (known: {self.waypoint_ids})')
+
+    def waypoint_for(self, goal):
+        """Id of the waypoint whose region holds ``goal`` (2,), or None."""
+        goal = np.asarray(goal, dtype=float)
+        if goal.shape != (2,) or not np.all(np.isfinite(goal)):
+            return None
+        for wp in self.waypoints:
+            if wp.contains(goal):
+                return wp.id
+        return None
+
+    def contains(self, points):
+        """Whether points lie strictly inside the (inflated) free space.
+
+        Parameters
+        ----------
+        points : array_like, shape (2,) or (N, 2)
+            Positions, metres.
+
+        Returns
+        -------
+        bool or ndarray of bool, shape (N,)
+        """
+        pts, single = as_points(points)
+        inside = shapely.contains_xy(self.free_space, pts[:, 0], pts[:, 1])
+        return bool(inside[0]) if single else inside
+
+    def rings(self):
+        """Boundary rings of the free space, interior on the left of travel.
+
+        Returns
+        -------
+        list of ndarray, each shape (V, 2)
+            Vertices without the closing repeat; exterior first, then holes.
+        """
+        rings = [self.free_space.exterior] + list(self.free_space.interiors)
+        return [np.asarray(r.coords)[:-1] for r in rings]
+
+    # ------------------------------------------------------------------ export
+
+    def to_dict(self):
+        """JSON-serialisable raw geometry; :meth:`from_dict` rebuilds the same workspace."""
+        out = {
+            'name': self.name,
+            'robot_radius': self.robot_radius,
+            'boundary': _ring_coords(self.boundary.exterior),
+            'obstacles': [_ring_coords(o.exterior) for o in self.obstacles],
+            'waypoints': [wp.to_dict() for wp in self.waypoints],
+            'cost': {'alpha': self.alpha, 'beta': self.beta},
+            'training': dict(self.training),
+        }
+        if self.map_source:
+            out['map_source'] = self.map_source
+        return out
+
+    def content_hash(self):
+        """sha256 (hex) of the canonical JSON of :meth:`to_dict`."""
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(',', ':'))
+        return hashlib.sha256(text.encode()).hexdigest()
