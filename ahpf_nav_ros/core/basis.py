@@ -1,0 +1,253 @@
+"""Harmonic basis: boundary panels and the source terms placed just outside them.
+
+Every boundary ring of the (inflated) free space is split into panels of length about
+``h``. Each non-goal basis function is a uniform-strength line source on a copy of one
+panel pushed outward by ``delta`` and shortened at both ends,
+``phi_k(p) = (1/L) int_0^L ln ||p - q(s)|| ds``, or (selectable) a point source
+``ln ||p - c_k||`` at the offset panel midpoint. This module holds the geometry and a
+plain-numpy reference of the potentials and gradients; :mod:`kernels` has the compiled
+versions used in rollouts.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+PANEL = 0
+POINT = 1
+KIND_CODES = {'panel': PANEL, 'point': POINT}
+
+
+@dataclass(frozen=True)
+class Panels:
+    """Straight boundary panels with the free space on their left.
+
+    Attributes
+    ----------
+    starts : ndarray, shape (K, 2)
+        Panel start points, metres.
+    tangents : ndarray, shape (K, 2)
+        Unit tangents (direction of travel along the ring).
+    normals : ndarray, shape (K, 2)
+        Unit normals pointing into the free space.
+    lengths : ndarray, shape (K,)
+        Panel lengths, metres.
+    """
+
+    starts: np.ndarray
+    tangents: np.ndarray
+    normals: np.ndarray
+    lengths: np.ndarray
+
+    def __len__(self):
+        return len(self.lengths)
+
+    @property
+    def ends(self):
+        """Panel end points, shape (K, 2)."""
+        return self.starts + self.tangents * self.lengths[:, None]
+
+    @property
+    def midpoints(self):
+        """Panel midpoints, shape (K, 2)."""
+        return self.starts + self.tangents * (self.lengths[:, None] / 2)
+
+    def sample(self, fractions):
+        """Points at given fractions of each panel.
+
+        Parameters
+        ----------
+        fractions : array_like, shape (F,)
+            Positions along each panel in [0, 1].
+
+        Returns
+        -------
+        points : ndarray, shape (K * F, 2)
+        normals : ndarray, shape (K * F, 2)
+            Inward normals at the points.
+        """
+        f = np.asarray(fractions, dtype=float)
+        pts = (self.starts[:, None, :]
+               + self.tangents[:, None, :] * (self.lengths[:, None, None] * f[None, :, None]))
+        nrm = np.repeat(self.normals[:, None, :], len(f), axis=1)
+        return pts.reshape(-1, 2), nrm.reshape(-1, 2)
+
+
+def boundary_panels(rings, panel_length):
+    """Split boundary rings into panels of length at most about ``panel_length``.
+
+    Parameters
+    ----------
+    rings : list of ndarray, each shape (V, 2)
+        Closed rings without the repeated last vertex, free space on the left.
+    panel_length : float
+        Target panel length ``h``, metres.
+
+    Returns
+    -------
+    Panels
+    """
+    starts, tangents, lengths = [], [], []
+    for ring in rings:
+        ring = np.asarray(ring, dtype=float)
+        nxt = np.roll(ring, -1, axis=0)
+        for a, b in zip(ring, nxt):
+            edge = b - a
+            length = float(np.hypot(*edge))
+            if length < 1e-9:
+                continue
+            count = max(1, int(np.ceil(length / panel_length - 1e-9)))
+            t = edge / length
+            for i in range(count):
+                starts.append(a + edge * (i / count))
+                tangents.append(t)
+                lengths.append(length / count)
+    starts = np.array(starts)
+    tangents = np.array(tangents)
+    normals = np.stack([-tangents[:, 1], tangents[:, 0]], axis=1)
+    return Panels(starts, tangents, normals, np.array(lengths))
+
+
+@dataclass(frozen=True)
+class HarmonicBasis:
+    """The non-goal harmonic basis functions of one workspace.
+
+    Attributes
+    ----------
+    kind : str
+        ``'panel'`` or ``'point'``.
+    sources : Panels
+        The source copies (panels pushed outward and trimmed). For point sources only
+        ``sources.midpoints`` matter.
+    """
+
+    kind: str
+    sources: Panels
+
+    def __len__(self):
+        return len(self.sources)
+
+    @property
+    def kind_code(self):
+        """Integer code of :attr:`kind` for the compiled kernels."""
+        return KIND_CODES[self.kind]
+
+    @classmethod
+    def from_panels(cls, panels, offset, trim, kind='panel'):
+        """Place sources outside the boundary panels.
+
+        Parameters
+        ----------
+        panels : Panels
+            Boundary panels, free space on their left.
+        offset : float
+            Outward offset ``delta``, metres.
+        trim : float
+            Shortening at each end, metres (capped at a quarter of the panel).
+        kind : str
+            ``'panel'`` or ``'point'``.
+        """
+        if kind not in KIND_CODES:
+            raise ValueError(f"kind must be 'panel' or 'point', got {kind!r}")
+        cut = np.minimum(trim, panels.lengths / 4)
+        starts = panels.starts + panels.tangents * cut[:, None] - offset * panels.normals
+        sources = Panels(starts, panels.tangents.copy(), panels.normals.copy(),
+                         panels.lengths - 2 * cut)
+        return cls(kind, sources)
+
+    def to_arrays(self):
+        """Arrays for saving, keyed by name."""
+        s = self.sources
+        return {'basis_kind': np.array(self.kind_code), 'source_starts': s.starts,
+                'source_tangents': s.tangents, 'source_normals': s.normals,
+                'source_lengths': s.lengths}
+
+    @classmethod
+    def from_arrays(cls, arrays):
+        """Inverse of :meth:`to_arrays`."""
+        code = int(arrays['basis_kind'])
+        kind = {v: k for k, v in KIND_CODES.items()}[code]
+        return cls(kind, Panels(np.asarray(arrays['source_starts'], float),
+                                np.asarray(arrays['source_tangents'], float),
+                                np.asarray(arrays['source_normals'], float),
+                                np.asarray(arrays['source_lengths'], float)))
+
+    def _local(self, points):
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        s = self.sources
+        if self.kind == 'point':
+            rel = pts[:, None, :] - s.midpoints[None, :, :]
+        else:
+            rel = pts[:, None, :] - s.starts[None, :, :]
+        x = np.einsum('nkd,kd->nk', rel, s.tangents)
+        y = np.einsum('nkd,kd->nk', rel, s.normals)
+        return x, y
+
+    def potential(self, points):
+        """Basis potentials ``phi_k(p)`` (numpy reference).
+
+        Parameters
+        ----------
+        points : array_like, shape (N, 2)
+
+        Returns
+        -------
+        ndarray, shape (N, K)
+        """
+        x, y = self._local(points)
+        if self.kind == 'point':
+            return 0.5 * np.log(x * x + y * y)
+        length = self.sources.lengths[None, :]
+
+        def antiderivative(u):
+            # int 0.5 ln(u^2 + y^2) du; the atan term is odd in y, so it stays finite at y=0
+            with np.errstate(divide='ignore', invalid='ignore'):
+                log = np.where(u * u + y * y > 0, np.log(u * u + y * y), 0.0)
+                ang = np.where(y != 0, np.arctan2(u, np.abs(y)) * np.abs(y), 0.0)
+            return 0.5 * u * log - u + ang
+
+        return (antiderivative(length - x) - antiderivative(-x)) / length
+
+    def gradient(self, points):
+        """Basis gradients ``grad phi_k(p)`` (numpy reference of the compiled kernel).
+
+        Parameters
+        ----------
+        points : array_like, shape (N, 2)
+
+        Returns
+        -------
+        ndarray, shape (N, K, 2)
+        """
+        x, y = self._local(points)
+        s = self.sources
+        if self.kind == 'point':
+            d2 = x * x + y * y
+            gx, gy = x / d2, y / d2
+        else:
+            length = s.lengths[None, :]
+            gx = np.log((x * x + y * y) / ((x - length) ** 2 + y * y)) / (2 * length)
+            gy = np.arctan2(y * length, x * (x - length) + y * y) / length
+        return gx[..., None] * s.tangents[None] + gy[..., None] * s.normals[None]
+
+
+def build_basis(workspace, config):
+    """Boundary panels and the harmonic basis of a workspace.
+
+    Parameters
+    ----------
+    workspace : Workspace
+    config : TrainingConfig
+
+    Returns
+    -------
+    panels : Panels
+        Boundary panels of the inflated free space.
+    basis : HarmonicBasis
+    """
+    h = config.panel_length
+    panels = boundary_panels(workspace.rings(), h)
+    offset = config.panel_offset * h
+    basis = HarmonicBasis.from_panels(panels, offset, config.panel_end_trim * offset,
+                                      kind=config.basis_kind)
+    return panels, basis
