@@ -1,0 +1,136 @@
+"""The policy QPs in lifted, sparse form, solved with OSQP.
+
+Both the initial policy (eq. 13, minimum norm) and the exact improvement step (eq. 20,
+constrained least squares) are convex QPs in ``W``. Writing the constraint rows of
+eq. 12 directly in ``vec(W)`` gives the dense Kronecker matrix ``s^T (x) a``. Instead we
+lift: one extra vector ``y_j = W^T s(g_j)`` (the field weights) per goal, tied to ``W``
+by ``y_j - W^T s(g_j) = 0``. Every safety row and every fit term then touches one
+``y_j`` only, and the problem stays block-sparse.
+"""
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+from scipy import sparse
+
+
+@dataclass
+class GoalBlock:
+    """Everything the QP needs about one goal ``g_j``.
+
+    Attributes
+    ----------
+    features : ndarray, shape (F,)
+        ``s(g_j)``, with ``F = K_c + 1``.
+    A : ndarray, shape (R, K)
+        Safety rows: ``A y_j >= b``.
+    b : ndarray, shape (R,)
+    B : ndarray, shape (2 P, K), optional
+        Fit design: the field at ``P`` fit points is ``u0 + B y_j``.
+    c : ndarray, shape (2 P,), optional
+        Fit target minus the goal term ``u0``, m/s.
+    weight : float
+        Weight of this goal's fit term.
+    """
+
+    features: np.ndarray
+    A: np.ndarray
+    b: np.ndarray
+    B: np.ndarray = None
+    c: np.ndarray = None
+    weight: float = 1.0
+
+
+@dataclass
+class QpResult:
+    """Solution and statistics of one policy QP."""
+
+    W_free: np.ndarray
+    status: str
+    solve_time: float
+    setup_time: float
+    iterations: int
+    n_variables: int
+    n_constraints: int
+    nnz: int
+    worst_row_margin: float
+
+
+def solve_policy_qp(blocks, ridge=0.0, min_norm=True, warm_start=None, eps=1e-6,
+                    max_iter=20000, time_limit=0.0):
+    """Solve for the trainable block ``W[:, 1:]`` of a FATAS policy.
+
+    Minimises ``||W||^2`` (``min_norm=True``, eq. 13) or
+    ``sum_j weight_j ||B_j y_j - c_j||^2 + ridge ||W||^2`` (eq. 20), subject to
+    ``A_j y_j >= b_j`` and ``y_j = W^T s(g_j)`` for every block.
+
+    Parameters
+    ----------
+    blocks : list of GoalBlock
+    ridge : float
+        Ridge weight on ``W`` (fit mode).
+    min_norm : bool
+        Minimum-norm objective instead of the fit.
+    warm_start : ndarray, shape (F, K), optional
+    eps : float
+        OSQP absolute and relative tolerance.
+    max_iter : int
+    time_limit : float
+        OSQP time limit, s (0 = none).
+
+    Returns
+    -------
+    QpResult
+    """
+    n_f = len(blocks[0].features)
+    n_k = blocks[0].A.shape[1]
+    n_g = len(blocks)
+    n_w = n_f * n_k
+    n_x = n_w + n_g * n_k
+    t0 = time.perf_counter()
+
+    # Objective. W is stored row-major: x[f * K + k] = W[f, k].
+    diag_w = 2.0 if min_norm else 2.0 * ridge
+    p_blocks = [sparse.identity(n_w, format='csc') * diag_w]
+    q = np.zeros(n_x)
+    for j, blk in enumerate(blocks):
+        if min_norm or blk.B is None:
+            p_blocks.append(sparse.csc_matrix((n_k, n_k)))
+            continue
+        p_blocks.append(sparse.csc_matrix(2.0 * blk.weight * (blk.B.T @ blk.B)))
+        q[n_w + j * n_k:n_w + (j + 1) * n_k] = -2.0 * blk.weight * (blk.B.T @ blk.c)
+    P = sparse.triu(sparse.block_diag(p_blocks, format='csc'), format='csc')
+
+    # Lifting rows: y_j[k] - sum_f s_j[f] W[f, k] = 0.
+    eye_k = sparse.identity(n_k, format='csr')
+    feats = np.stack([blk.features for blk in blocks])
+    lift_w = sparse.kron(sparse.csr_matrix(-feats), eye_k, format='csr')
+    lift_y = sparse.identity(n_g * n_k, format='csr')
+    lift = sparse.hstack([lift_w, lift_y], format='csr')
+    rows = sparse.block_diag([sparse.csr_matrix(blk.A) for blk in blocks], format='csr')
+    safety = sparse.hstack([sparse.csr_matrix((rows.shape[0], n_w)), rows], format='csr')
+    A = sparse.vstack([lift, safety], format='csc')
+    lower = np.concatenate([np.zeros(n_g * n_k)] + [blk.b for blk in blocks])
+    upper = np.concatenate([np.zeros(n_g * n_k), np.full(rows.shape[0], np.inf)])
+
+    solver = osqp.OSQP()
+    settings = dict(verbose=False, eps_abs=eps, eps_rel=eps, max_iter=max_iter,
+                    polishing=True)
+    if time_limit > 0:
+        settings['time_limit'] = time_limit
+    solver.setup(P, q, A, lower, upper, **settings)
+    if warm_start is not None:
+        y0 = feats @ warm_start
+        solver.warm_start(x=np.concatenate([warm_start.ravel(), y0.ravel()]))
+    setup_time = time.perf_counter() - t0
+    res = solver.solve()
+    solve_time = time.perf_counter() - t0 - setup_time
+    status = res.info.status
+    if res.x is None or not np.all(np.isfinite(res.x)):
+        raise RuntimeError(f'OSQP failed on the policy QP: {status}')
+    W_free = res.x[:n_w].reshape(n_f, n_k)
+    worst = min(float(np.min(blk.A @ (W_free.T @ blk.features) - blk.b)) for blk in blocks)
+    return QpResult(W_free, status, solve_time, setup_time, int(res.info.iter), n_x,
+                    A.shape[0], int(P.nnz + A.nnz), worst)
