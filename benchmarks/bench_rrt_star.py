@@ -77,11 +77,12 @@ def v_star_matrix(free_space, points, alpha, beta, resolution):
 
 def print_matrix(title, labels, cells):
     """Rows = start, columns = goal; ``cells[i][j]`` is a string."""
-    width = max(12, max(len(c) for row in cells for c in row) + 2)
+    width = max(len(c) for c in list(labels) + [c for row in cells for c in row]) + 2
+    head = max(len(lab) for lab in labels + ['start\\goal']) + 1
     print(f'\n{title}')
-    print('start\\goal'.ljust(12) + ''.join(lab.rjust(width) for lab in labels))
+    print('start\\goal'.ljust(head) + ''.join(lab.rjust(width) for lab in labels))
     for lab, row in zip(labels, cells):
-        print(lab.ljust(12) + ''.join(c.rjust(width) for c in row))
+        print(lab.ljust(head) + ''.join(c.rjust(width) for c in row))
 
 
 def fmt_pair(mean, std, digits=2):

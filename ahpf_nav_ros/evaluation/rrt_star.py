@@ -7,8 +7,8 @@ timing toward the goal, ``2 sqrt(alpha beta) int ||p(s) - p_d|| ds``
 the override that takes effect: an override of ``StateCostIntegralObjective.stateCost``
 is silently never called (the C++ default, cost 1 per unit length, is used instead, so the
 planner optimises path length). With the default RRT* settings ``stateCost`` and
-``motionCostHeuristic`` are never called either (the latter is, by informed sampling and
-sample rejection, so it is an admissible bound: the obstacle-free optimum).
+``motionCostHeuristic`` are never called; informed sampling and sample rejection do call
+the latter, so it is overridden with an admissible bound, the obstacle-free optimum.
 ``costToGo`` is not overridable from Python in 2.0.1 (it is not in the binding's
 trampoline, and ``setCostToGoHeuristic`` takes no Python callable). The objective counts
 its calls so tests can check all this.
