@@ -6,21 +6,20 @@
 * :class:`RosHarness`: an rclpy context on that domain with a probe node spun by an
   executor thread; waits are on conditions with a generous timeout that only guards
   against hangs (nothing is timed).
-* :class:`NodeProcess`: a node started as a separate process (``python -m``), logs to a
-  file, stopped with SIGINT and waited for.
+* :func:`node_process`: a node started as a separate process (``python -m``), logs to a
+  file, stopped with SIGINT and waited for (:class:`ahpf_nav_ros.ros.processes.NodeProcess`).
 * :func:`trained_policy_dir`: the paper workspace trained once per session with the fast
   ``initial`` method.
 """
 
 import fcntl
 import os
-import signal
-import subprocess
-import sys
 import threading
 import time
 
 import pytest
+
+from ahpf_nav_ros.ros.processes import NodeProcess, ros_environment
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PAPER_WORKSPACE = os.path.join(REPO, 'config', 'paper_workspace.yaml')
@@ -62,19 +61,7 @@ def allocate_domain_id():
 
 def ros_env(domain_id):
     """Environment for a node process on ``domain_id``: localhost discovery, our code."""
-    env = dict(os.environ)
-    env.update({
-        'ROS_DOMAIN_ID': str(domain_id),
-        'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
-        'RMW_IMPLEMENTATION': os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp'),
-        'FASTRTPS_DEFAULT_PROFILES_FILE': FASTDDS_PROFILE,
-        'PYTHONUNBUFFERED': '1',
-        'PYTHONPATH': os.pathsep.join([REPO] + [p for p in env.get('PYTHONPATH', '').split(
-            os.pathsep) if p]),
-    })
-    # Colour codes would only clutter the captured logs.
-    env['RCUTILS_COLORIZED_OUTPUT'] = '0'
-    return env
+    return ros_environment(domain_id)
 
 
 def wait_until(predicate, timeout=WAIT_S, interval=0.01):
@@ -192,72 +179,9 @@ class RosHarness:
         self.context.try_shutdown()
 
 
-class NodeProcess:
-    """One of the package's nodes run as a separate process.
-
-    Parameters
-    ----------
-    module : str
-        E.g. ``'ahpf_nav_ros.ros.sim_node'``; run as ``python -m module``.
-    domain_id : int
-    log_path : str
-        stdout and stderr go here (read with :meth:`output`).
-    params : dict, optional
-        ``-p name:=value`` arguments; values are rendered as YAML scalars / lists.
-    args : list of str, optional
-        Extra ``--ros-args`` arguments (remaps, ``--params-file``).
-    """
-
-    def __init__(self, module, domain_id, log_path, params=None, args=()):
-        cmd = [sys.executable, '-m', module, '--ros-args']
-        for name, value in (params or {}).items():
-            cmd += ['-p', f'{name}:={yaml_value(value)}']
-        cmd += list(args)
-        self.cmd = cmd
-        self.log_path = log_path
-        self._log = open(log_path, 'wb')
-        self.proc = subprocess.Popen(cmd, env=ros_env(domain_id), stdout=self._log,
-                                     stderr=subprocess.STDOUT, cwd=REPO)
-
-    def output(self):
-        """Everything the process wrote so far."""
-        self._log.flush()
-        with open(self.log_path, encoding='utf-8', errors='replace') as f:
-            return f.read()
-
-    def running(self):
-        return self.proc.poll() is None
-
-    def wait(self, timeout=WAIT_S):
-        """Wait for the process to exit by itself; return its exit status."""
-        try:
-            return self.proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.stop()
-            raise
-
-    def stop(self, timeout=10.0):
-        """SIGINT (a clean rclpy shutdown), then SIGKILL if it does not exit; the status."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self._log.close()
-        return self.proc.returncode
-
-
-def yaml_value(value):
-    """Render a Python value for ``-p name:=value`` (parsed as YAML by rcl)."""
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    if isinstance(value, (list, tuple)):
-        return '[' + ', '.join(yaml_value(v) for v in value) + ']'
-    if isinstance(value, float):
-        return repr(value)
-    return str(value)
+def node_process(module, domain_id, log_path, params=None, args=()):
+    """Start ``python -m module`` on ``domain_id``; see :class:`NodeProcess`."""
+    return NodeProcess(module, ros_env(domain_id), str(log_path), params, args)
 
 
 _trained = {}

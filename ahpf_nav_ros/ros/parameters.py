@@ -19,7 +19,7 @@ class StartupError(RuntimeError):
 
 
 def declare(node, name, default, description, *, low=None, high=None, read_only=False,
-            type_=None, constraints=''):
+            type_=None, constraints='', dynamic_typing=False):
     """Declare one parameter with its description and optional numeric range.
 
     Parameters
@@ -39,16 +39,21 @@ def declare(node, name, default, description, *, low=None, high=None, read_only=
         Needed only when ``default`` is None (an empty list cannot carry its type).
     constraints : str
         Extra constraints in words, for rules a range cannot express.
+    dynamic_typing : bool
+        Accept a value of any type (e.g. ``start: 3`` as well as ``start: nearest``,
+        since ``-p start:=3`` arrives as an integer); the caller checks it.
 
     Returns
     -------
     The parameter's value after overrides.
     """
     descriptor = ParameterDescriptor(name=name, description=description,
-                                     read_only=read_only, additional_constraints=constraints)
+                                     read_only=read_only, additional_constraints=constraints,
+                                     dynamic_typing=dynamic_typing)
     if type_ is None:
         type_ = Parameter.Type.from_parameter_value(default)
-    descriptor.type = type_.value
+    if not dynamic_typing:
+        descriptor.type = type_.value
     if low is not None:
         if isinstance(default, int) and not isinstance(default, bool):
             descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high),

@@ -1,0 +1,407 @@
+"""planner_node: velocity commands from a learned harmonic potential field.
+
+Subscribes
+    ``goal_pose`` (geometry_msgs/PoseStamped): a goal in ``global_frame`` inside one of the
+    policy's waypoint regions. A new goal replaces the current one.
+    ``odom`` (nav_msgs/Odometry): the robot pose, in ``odom_frame`` (see
+    :mod:`ahpf_nav_ros.ros.odometry` for how it maps to ``global_frame`` without tf2).
+
+Publishes
+    ``cmd_vel`` (geometry_msgs/Twist): the command in the robot's base frame, while a goal
+    is active. A single zero twist is sent when the node stops driving (goal reached,
+    goal rejected); while no goal is active nothing is published, so that another source
+    (teleoperation) can drive the robot. While a goal is active but the odometry is stale
+    or not finite, a zero twist is sent every control period.
+    ``~/goal_reached`` (std_msgs/Bool, transient local, depth 1): ``False`` when a goal is
+    accepted or rejected, ``True`` once the robot is within ``goal_tolerance`` of it.
+    ``~/predicted_path`` (nav_msgs/Path, transient local, depth 1): the streamline of the
+    field from the robot to the goal, published when a goal is accepted (or, if no
+    odometry has arrived yet, with the first odometry after it), for RViz.
+
+Control
+    The field is evaluated at the controlled point — the robot position (holonomic) or a
+    point ``lookahead_offset`` ahead of it (diff drive) — and scaled down to
+    ``max_linear_speed`` keeping its direction. Holonomic: the velocity is rotated into
+    the base frame. Diff drive: point-offset feedback linearisation gives ``(v, omega)``,
+    scaled together to the speed limits. With ``publish_on_odom`` (default) every
+    odometry message produces its command at once, which removes up to one timer period
+    of latency; the timer at ``control_rate_hz`` then only acts when no odometry arrived
+    in the last period (the stale-odometry watchdog).
+"""
+
+import math
+import sys
+
+from geometry_msgs.msg import PoseStamped, Twist
+from nav_msgs.msg import Odometry, Path
+import numpy as np
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+from std_msgs.msg import Bool
+
+from ahpf_nav_ros.ros import conversions, odometry
+from ahpf_nav_ros.ros.parameters import declare, finite_triple, one_of, StartupError
+from ahpf_nav_ros.ros.runner import load_policy_set, run_node
+
+DRIVE_MODES = ('holonomic', 'diff_drive')
+
+#: Odometry: best effort, keep the latest only. A best-effort reader matches both
+#: reliable and best-effort writers (simulators and drivers differ), and a stale pose
+#: queued behind a fresh one is worthless to a controller.
+ODOM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.BEST_EFFORT)
+#: Latched outputs, so RViz or a mission node that starts later still sees the state.
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def predict_path(velocity, start, goal, tolerance, step=0.05, max_points=2000):
+    """Trace the field's streamline from ``start`` towards ``goal``.
+
+    Midpoint (RK2) steps of fixed arc length along the normalised field: the path shape
+    does not depend on the speed limits (scaling keeps the direction), and equal spacing
+    draws well in RViz.
+
+    Parameters
+    ----------
+    velocity : callable
+        ``velocity(p) -> (2,)`` world-frame field at ``p``, m/s.
+    start, goal : array_like, shape (2,)
+        Metres.
+    tolerance : float
+        Stop within this distance of the goal, metres.
+    step : float
+        Arc length per step, metres; shortened near the goal so it is not overshot.
+    max_points : int
+        Upper bound on the number of points (a field that stalls at a saddle point).
+
+    Returns
+    -------
+    numpy.ndarray, shape (N, 2)
+        From ``start``, ending within ``tolerance`` of ``goal`` unless the field stalled
+        or the point budget ran out.
+    """
+    goal = np.asarray(goal, dtype=float)
+    p = np.asarray(start, dtype=float).copy()
+    points = [p.copy()]
+
+    def direction(q):
+        u = np.asarray(velocity(q), dtype=float)
+        speed = math.hypot(u[0], u[1])
+        if not math.isfinite(speed) or speed < 1e-9:
+            return None
+        return u / speed
+
+    while len(points) < max_points:
+        r = math.hypot(*(p - goal))
+        if r <= tolerance:
+            break
+        h = min(step, 0.5 * r)
+        d1 = direction(p)
+        if d1 is None:
+            break
+        d2 = direction(p + 0.5 * h * d1)
+        if d2 is None:
+            break
+        p = p + h * d2
+        points.append(p.copy())
+    return np.array(points)
+
+
+def field_for_goal(policy_set, wid, goal):
+    """The field of one goal as a function of position, with its weights precomputed.
+
+    ``w(p_d) = W^T s(p_d)`` depends on the goal only, so it is computed once per goal
+    rather than on every command (the same numbers as ``PolicySet.velocity``).
+
+    Parameters
+    ----------
+    policy_set : PolicySet
+    wid : int
+        Waypoint whose region holds ``goal``.
+    goal : ndarray, shape (2,)
+        Metres.
+
+    Returns
+    -------
+    callable
+        ``field(p)`` for ``p`` of shape (2,): world-frame velocity, shape (2,), m/s.
+    """
+    policy = policy_set.policy(wid)
+    goals = np.asarray(goal, dtype=float).reshape(1, 2)
+    weights = policy.weights(goals)
+    index = np.zeros(1, dtype=np.int64)
+
+    def field(p):
+        return policy.velocity_for(np.asarray(p, dtype=float).reshape(1, 2), index, goals,
+                                   weights)[0]
+    return field
+
+
+class PlannerNode(Node):
+    """Follow the learned field of the waypoint region that holds the current goal.
+
+    Parameters
+    ----------
+    node_name : str
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (``parameter_overrides``, ``context``, ...).
+
+    Raises
+    ------
+    StartupError
+        Bad parameters, or a missing / corrupt / mismatched ``policy_dir``.
+    """
+
+    DEFAULT_NAME = 'planner_node'
+
+    def __init__(self, node_name=DEFAULT_NAME, **kwargs):
+        super().__init__(node_name, **kwargs)
+        try:
+            self._declare_parameters()
+            self._policy = load_policy_set(self._policy_dir)
+        except BaseException:
+            self.destroy_node()
+            raise
+        self._odom = odometry.OdometryInput(self._odom_frame, self._odom_to_global)
+        self._goal = None            # (2,) global frame, metres
+        self._goal_id = None         # waypoint id whose field is followed
+        self._field = None           # velocity(p) -> (2,) of the current goal
+        self._state = 'idle'         # 'idle' | 'active' | 'reached'
+        self._path_pending = False   # goal accepted before any odometry
+        self._commanded_since_tick = False
+
+        self._cmd_pub = self.create_publisher(Twist, 'cmd_vel', 1)
+        self._reached_pub = self.create_publisher(Bool, '~/goal_reached', LATCHED_QOS)
+        self._path_pub = self.create_publisher(Path, '~/predicted_path', LATCHED_QOS)
+        self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, 10)
+        self.create_subscription(Odometry, 'odom', self._on_odom, ODOM_QOS)
+        self._timer = self.create_timer(1.0 / self._rate, self._on_timer)
+        self.add_on_set_parameters_callback(self._validate_parameter_update)
+        self.add_post_set_parameters_callback(self._apply_parameter_update)
+        self.get_logger().info(
+            f'loaded {self._policy_dir}: workspace {self._policy.workspace.name!r}, '
+            f'waypoints {list(self._policy.waypoint_ids)}; {self._drive_mode} at '
+            f'{self._rate:g} Hz, |v| <= {self._max_linear:g} m/s')
+
+    # ------------------------------------------------------------------ parameters
+
+    def _declare_parameters(self):
+        self._policy_dir = declare(
+            self, 'policy_dir', '', 'Policy directory written by train_policies '
+            '(manifest.json + waypoint_<id>.npz).', read_only=True)
+        self._rate = declare(
+            self, 'control_rate_hz', 20.0, 'Control timer rate, Hz. With publish_on_odom '
+            'the timer only acts when no odometry arrived within one period.',
+            low=0.1, high=1000.0, read_only=True)
+        self._max_linear = declare(
+            self, 'max_linear_speed', 0.5, 'Speed limit of the commanded (holonomic) or '
+            'forward (diff drive) velocity, m/s; the field is scaled down to it, keeping '
+            'its direction.', low=1e-3, high=100.0)
+        self._max_angular = declare(
+            self, 'max_angular_speed', 1.5, 'Yaw-rate limit in diff_drive mode, rad/s; '
+            'v and omega are scaled by one factor.', low=1e-3, high=100.0)
+        self._tolerance = declare(
+            self, 'goal_tolerance', 0.05, 'Distance of the robot position from the goal '
+            'at which the goal counts as reached and the robot stops, m.',
+            low=1e-4, high=10.0)
+        self._odom_timeout = declare(
+            self, 'odom_timeout_s', 0.5, 'Odometry older than this (by header stamp or '
+            'receipt, whichever is older) stops the robot, s.', low=1e-3, high=60.0)
+        self._drive_mode = one_of(declare(
+            self, 'drive_mode', 'holonomic', 'holonomic: cmd_vel.linear.x/y in the base '
+            'frame; diff_drive: linear.x and angular.z by point-offset feedback '
+            'linearisation.', read_only=True, constraints='holonomic or diff_drive'),
+            'drive_mode', DRIVE_MODES)
+        self._lookahead = declare(
+            self, 'lookahead_offset', 0.02, 'diff_drive: distance of the controlled point '
+            'ahead of the axle centre, m. Must be below goal_tolerance (the axle centre '
+            'ends this far from where the point converges).', low=1e-3, high=1.0)
+        self._global_frame = declare(
+            self, 'global_frame', 'map', 'Frame of goals and of the policy\'s workspace; '
+            'goals in any other frame are rejected.', read_only=True)
+        self._odom_frame = declare(
+            self, 'odom_frame', 'odom', 'The only odometry header.frame_id accepted; '
+            'taken to coincide with global_frame unless odom_to_global says otherwise.',
+            read_only=True)
+        self._odom_to_global = finite_triple(declare(
+            self, 'odom_to_global', [0.0, 0.0, 0.0], 'Static pose [x m, y m, yaw rad] of '
+            'odom_frame in global_frame (tf2 is not used).', read_only=True),
+            'odom_to_global')
+        self._publish_on_odom = declare(
+            self, 'publish_on_odom', True, 'Compute and publish a command on every '
+            'odometry message (lowest latency); the timer then only covers gaps.')
+        self._check_lookahead(self._lookahead, self._tolerance)
+
+    def _check_lookahead(self, lookahead, tolerance):
+        if self._drive_mode == 'diff_drive' and lookahead >= tolerance:
+            raise StartupError(
+                f'lookahead_offset ({lookahead:g} m) must be below goal_tolerance '
+                f'({tolerance:g} m) in diff_drive mode: the axle centre converges to '
+                f'lookahead_offset from the goal and would never count as arrived')
+
+    def _validate_parameter_update(self, params):
+        values = {p.name: p.value for p in params}
+        try:
+            self._check_lookahead(values.get('lookahead_offset', self._lookahead),
+                                  values.get('goal_tolerance', self._tolerance))
+        except StartupError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameter_update(self, params):
+        fields = {'max_linear_speed': '_max_linear', 'max_angular_speed': '_max_angular',
+                  'goal_tolerance': '_tolerance', 'odom_timeout_s': '_odom_timeout',
+                  'lookahead_offset': '_lookahead', 'publish_on_odom': '_publish_on_odom'}
+        for p in params:
+            if p.name in fields:
+                setattr(self, fields[p.name], p.value)
+
+    # ------------------------------------------------------------------ callbacks
+
+    def _now(self):
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_goal(self, msg):
+        goal = conversions.point_from_pose_stamped(msg)
+        reason = None
+        if msg.header.frame_id != self._global_frame:
+            reason = (f'frame {msg.header.frame_id!r} is not global_frame '
+                      f'{self._global_frame!r}')
+        elif not conversions.pose_stamped_is_finite(msg):
+            reason = 'it contains NaN or infinite numbers'
+        else:
+            wid = self._policy.waypoint_for(goal)
+            if wid is None:
+                reason = (f'({goal[0]:.3f}, {goal[1]:.3f}) lies in no waypoint region of '
+                          f'{list(self._policy.waypoint_ids)}')
+        if reason is not None:
+            self.get_logger().error(f'goal rejected: {reason}; stopping')
+            had_goal = self._state == 'active'
+            self._goal = None
+            self._goal_id = None
+            self._state = 'idle'
+            self._reached_pub.publish(Bool(data=False))
+            # Stop even if idle: the rejected goal may have been meant to replace a
+            # motion commanded by someone else, and a zero twist is always safe.
+            self._cmd_pub.publish(Twist())
+            if had_goal:
+                self.get_logger().info('previous goal cancelled')
+            return
+        self._goal = goal
+        self._goal_id = wid
+        self._field = field_for_goal(self._policy, wid, goal)
+        self._state = 'active'
+        self._reached_pub.publish(Bool(data=False))
+        self.get_logger().info(
+            f'goal ({goal[0]:.3f}, {goal[1]:.3f}) accepted: waypoint {wid}')
+        self._path_pending = True
+        self._publish_predicted_path()
+        # No command here: the next odometry message (or the watchdog timer) drives, so
+        # that every command answers exactly one pose.
+
+    def _on_odom(self, msg):
+        status = self._odom.update(msg, self._now())
+        if status == odometry.WRONG_FRAME:
+            self.get_logger().warning(
+                f'ignoring odometry in frame {msg.header.frame_id!r}: expected '
+                f'odom_frame {self._odom_frame!r}', throttle_duration_sec=5.0)
+            return
+        if status == odometry.NON_FINITE:
+            self.get_logger().error('odometry pose is not finite; stopping until a finite '
+                                    'pose arrives', throttle_duration_sec=2.0)
+        if self._path_pending:
+            self._publish_predicted_path()
+        if self._publish_on_odom:
+            self._control()
+            self._commanded_since_tick = True
+
+    def _on_timer(self):
+        if self._commanded_since_tick:
+            # Odometry drove the loop during the last period; nothing to add.
+            self._commanded_since_tick = False
+            return
+        self._control()
+
+    # ------------------------------------------------------------------ control
+
+    def _publish_predicted_path(self):
+        pose = self._odom.pose
+        if self._goal is None or pose is None:
+            return
+        self._path_pending = False
+        points = predict_path(self._field, pose[:2], self._goal, self._tolerance)
+        self._path_pub.publish(conversions.path_from_points(
+            points, self._global_frame, self.get_clock().now().to_msg()))
+
+    def compute_command(self, pose, field):
+        """Return the base-frame command for a robot pose.
+
+        Parameters
+        ----------
+        pose : array_like, shape (3,)
+            ``(x, y, yaw)`` in the global frame, metres and radians.
+        field : callable
+            World-frame field of the goal, ``field(p) -> (2,)`` m/s (see
+            :func:`field_for_goal`).
+
+        Returns
+        -------
+        geometry_msgs.msg.Twist or None
+            None if the field is not finite there (a singular point).
+        """
+        x, y, yaw = pose
+        if self._drive_mode == 'holonomic':
+            point = np.array([x, y])
+        else:
+            point = np.array([x + self._lookahead * math.cos(yaw),
+                              y + self._lookahead * math.sin(yaw)])
+        u = field(point)
+        if not np.all(np.isfinite(u)):
+            return None
+        u = conversions.saturate(u, self._max_linear)
+        if self._drive_mode == 'holonomic':
+            forward, left = conversions.world_to_base(u, yaw)
+            return conversions.twist(forward, left, 0.0)
+        v, omega = conversions.diff_drive_from_world(u, yaw, self._lookahead)
+        v, omega = conversions.limit_unicycle(v, omega, self._max_linear,
+                                              self._max_angular)
+        return conversions.twist(v, 0.0, omega)
+
+    def _control(self):
+        if self._state != 'active':
+            return
+        pose = self._odom.fresh_pose(self._now(), self._odom_timeout)
+        if pose is None:
+            self.get_logger().warning(
+                'no fresh odometry (older than odom_timeout_s or not finite): stopping',
+                throttle_duration_sec=2.0)
+            self._cmd_pub.publish(Twist())
+            return
+        goal = self._goal
+        distance = math.hypot(pose[0] - goal[0], pose[1] - goal[1])
+        if distance <= self._tolerance:
+            self._state = 'reached'
+            self._cmd_pub.publish(Twist())
+            self._reached_pub.publish(Bool(data=True))
+            self.get_logger().info(
+                f'goal ({goal[0]:.3f}, {goal[1]:.3f}) reached: {distance:.3f} m away')
+            return
+        cmd = self.compute_command(pose, self._field)
+        if cmd is None:
+            self.get_logger().error(
+                f'field not finite at ({pose[0]:.3f}, {pose[1]:.3f}); stopping',
+                throttle_duration_sec=2.0)
+            cmd = Twist()
+        self._cmd_pub.publish(cmd)
+
+
+def main(args=None):
+    """Run the planner node; returns the exit status (1 if it cannot start)."""
+    return run_node(PlannerNode, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
