@@ -1,0 +1,110 @@
+"""Closed loop in separate processes: sim_node + planner_node, driven by goals from here.
+
+The robot starts on waypoint 1 and is sent along a route that contains every ordered
+pair of waypoints of the paper map exactly once (an Euler circuit of the complete
+directed graph), so it travels from every waypoint to every other. Goals are placed off
+the region centres, since any goal in a region must work. Each leg must end within the
+planner's goal tolerance, the simulator must report no collision, and every odometry
+pose must lie in the free space.
+"""
+
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+import numpy as np
+import pytest
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Bool, UInt32
+
+from ahpf_nav_ros.ros import conversions as cv
+from ros_testing import (domain_id, node_process, PAPER_WORKSPACE, RosHarness,  # noqa: F401
+                         trained_policy_dir, wait_until, WAIT_S)
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TOLERANCE = 0.1
+#: Fast enough that the 12 legs take about a minute; the simulator runs at 100 Hz so a
+#: step is at most 2 cm.
+MAX_SPEED = 4.0
+#: Goal offsets from the region centres (regions are 0.4 m squares).
+OFFSETS = [(0.0, 0.0), (0.15, -0.1), (-0.12, 0.15), (0.1, 0.12)]
+
+
+def euler_circuit(ids):
+    """A closed walk using every ordered pair ``(a, b)``, ``a != b``, exactly once."""
+    unused = {a: [b for b in ids if b != a] for a in ids}
+    stack, walk = [ids[0]], []
+    while stack:
+        a = stack[-1]
+        if unused[a]:
+            stack.append(unused[a].pop())
+        else:
+            walk.append(stack.pop())
+    return walk[::-1]
+
+
+def test_euler_circuit_covers_every_ordered_pair():
+    walk = euler_circuit([1, 2, 3, 4])
+    pairs = list(zip(walk[:-1], walk[1:]))
+    assert len(pairs) == 12 and len(set(pairs)) == 12 and walk[0] == walk[-1]
+
+
+@pytest.fixture(scope='module')
+def loop(domain_id, trained_policy_dir, tmp_path_factory):  # noqa: F811
+    from ahpf_nav_ros.core.policy_set import PolicySet
+
+    policy = PolicySet.load(trained_policy_dir)
+    logs = tmp_path_factory.mktemp('closed_loop')
+    start = policy.workspace.waypoint(policy.waypoint_ids[0]).center
+    harness = RosHarness(domain_id)
+    sim = node_process('ahpf_nav_ros.ros.sim_node', domain_id, logs / 'sim.log', {
+        'workspace_file': PAPER_WORKSPACE, 'rate_hz': 100.0,
+        'initial_pose': [float(start[0]), float(start[1]), 0.0]})
+    planner = node_process('ahpf_nav_ros.ros.planner_node', domain_id, logs / 'planner.log', {
+        'policy_dir': trained_policy_dir, 'max_linear_speed': MAX_SPEED,
+        'goal_tolerance': TOLERANCE})
+    try:
+        yield policy, harness, sim, planner
+    finally:
+        codes = {'sim': sim.stop(), 'planner': planner.stop()}
+        harness.close()
+        # A clean SIGINT shutdown, not a crash.
+        assert codes == {'sim': 0, 'planner': 0}, (codes, sim.output(), planner.output())
+
+
+def test_robot_reaches_every_waypoint_from_every_other_in_free_space(loop):
+    policy, harness, sim, planner = loop
+    odom = harness.collect(Odometry, 'odom', 100)
+    reached = harness.collect(Bool, 'planner_node/goal_reached', LATCHED)
+    collisions = harness.collect(UInt32, 'sim_node/collisions', LATCHED)
+    goal_pub = harness.publisher(PoseStamped, 'goal_pose')
+    assert wait_until(lambda: goal_pub.get_subscription_count() > 0
+                      and odom.count() > 0 and collisions.count() > 0), \
+        sim.output() + planner.output()
+
+    walk = euler_circuit(list(policy.waypoint_ids))
+    ends = []
+    for leg, (a, b) in enumerate(zip(walk[:-1], walk[1:])):
+        goal = np.asarray(policy.workspace.waypoint(b).center) + OFFSETS[leg % len(OFFSETS)]
+        assert policy.waypoint_for(goal) == b
+        start = reached.count()
+        goal_pub.publish(cv.pose_stamped(goal[0], goal[1], 0.0, 'map',
+                                         harness.node.get_clock().now().to_msg()))
+        # The planner answers every goal with False (accepted), then True on arrival.
+        _, done = reached.wait_for(lambda m: m.data, start=start, timeout=3 * WAIT_S)
+        assert done is not None, f'leg {a}->{b} not reached\n{planner.output()[-2000:]}'
+        # Where the robot comes to rest (the simulator reports the applied velocity, zero
+        # once the planner's stop arrives). Odometry still queued from before arrival
+        # shows a moving robot and is skipped. Slack: at ~tolerance m/s near the goal,
+        # the one or two simulator steps before the stop arrives move it millimetres.
+        _, rest = odom.wait_for(lambda m: m.twist.twist.linear.x == 0.0
+                                and m.twist.twist.linear.y == 0.0, start=odom.count())
+        assert rest is not None
+        ends.append(np.hypot(*(cv.pose_from_odometry(rest)[:2] - goal)))
+        assert ends[-1] <= TOLERANCE + 0.01, f'leg {a}->{b} ended {ends[-1]:.3f} m away'
+
+    assert len(ends) == 12
+    assert collisions.last().data == 0, sim.output()
+    xy = np.array([cv.pose_from_odometry(m)[:2] for m in odom.snapshot()])
+    assert np.all(policy.workspace.contains(xy))
+    # The robot did travel: the path visits all four regions.
+    assert {policy.waypoint_for(p) for p in xy} >= set(policy.waypoint_ids)

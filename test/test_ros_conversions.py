@@ -1,0 +1,152 @@
+"""Message conversions and planar kinematics of the ROS layer (no DDS traffic)."""
+
+import math
+
+from builtin_interfaces.msg import Time
+from nav_msgs.msg import Odometry
+import numpy as np
+import pytest
+
+from ahpf_nav_ros.ros import conversions as cv
+from ahpf_nav_ros.ros.mission_node import plan_mission
+from ahpf_nav_ros.ros.odometry import NON_FINITE, OdometryInput, OK, WRONG_FRAME
+from ahpf_nav_ros.ros.planner_node import predict_path
+from ahpf_nav_ros.ros.sim_node import integrate_body_twist
+
+
+@pytest.mark.parametrize('yaw', [0.0, 0.3, -2.0, 3.0, 4.0])
+def test_quaternion_yaw_round_trip(yaw):
+    back = cv.yaw_from_quaternion(cv.quaternion_from_yaw(yaw))
+    assert -math.pi <= back <= math.pi
+    assert (math.cos(back), math.sin(back)) == pytest.approx((math.cos(yaw), math.sin(yaw)))
+
+
+def test_yaw_of_unnormalised_and_degenerate_quaternions():
+    q = cv.quaternion_from_yaw(0.7)
+    q.z *= 3.0
+    q.w *= 3.0
+    assert cv.yaw_from_quaternion(q) == pytest.approx(0.7)
+    q.x = q.y = q.z = q.w = 0.0
+    assert math.isnan(cv.yaw_from_quaternion(q))
+    q.w = math.nan
+    assert math.isnan(cv.yaw_from_quaternion(q))
+
+
+def test_world_to_base_rotation():
+    # A robot facing +y sees a world +x velocity on its right (negative y in base).
+    np.testing.assert_allclose(cv.world_to_base([1.0, 0.0], math.pi / 2), [0.0, -1.0],
+                               atol=1e-12)
+    np.testing.assert_allclose(cv.world_to_base([0.0, 2.0], math.pi / 2), [2.0, 0.0],
+                               atol=1e-12)
+    v = np.array([0.3, -0.4])
+    for yaw in (0.1, 1.0, -2.5):
+        np.testing.assert_allclose(cv.rotate(cv.world_to_base(v, yaw), yaw), v, atol=1e-12)
+
+
+def test_saturate_keeps_direction():
+    v = cv.saturate([3.0, 4.0], 1.0)
+    np.testing.assert_allclose(v, [0.6, 0.8])
+    np.testing.assert_allclose(cv.saturate([0.3, 0.4], 1.0), [0.3, 0.4])
+
+
+def test_diff_drive_point_offset_reproduces_the_velocity():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        yaw = rng.uniform(-math.pi, math.pi)
+        u = rng.normal(size=2)
+        offset = rng.uniform(0.01, 0.5)
+        v, omega = cv.diff_drive_from_world(u, yaw, offset)
+        # Velocity of the point offset ahead: v * heading + omega * offset * normal.
+        point_velocity = (v * np.array([math.cos(yaw), math.sin(yaw)])
+                          + omega * offset * np.array([-math.sin(yaw), math.cos(yaw)]))
+        np.testing.assert_allclose(point_velocity, u, atol=1e-12)
+
+
+def test_limit_unicycle_scales_both_by_one_factor():
+    v, omega = cv.limit_unicycle(1.0, 4.0, max_linear=0.5, max_angular=1.0)
+    assert (v, omega) == pytest.approx((0.25, 1.0))
+    assert v / omega == pytest.approx(1.0 / 4.0)
+    assert cv.limit_unicycle(0.2, 0.1, 0.5, 1.0) == (0.2, 0.1)
+
+
+def test_compose_se2():
+    a = (1.0, 2.0, math.pi / 2)
+    np.testing.assert_allclose(cv.compose_se2(a, (1.0, 0.0, 0.0)),
+                               [1.0, 3.0, math.pi / 2], atol=1e-12)
+
+
+def test_time_conversions():
+    t = cv.seconds_to_time(12.25)
+    assert (t.sec, t.nanosec) == (12, 250_000_000)
+    assert cv.time_to_seconds(t) == pytest.approx(12.25)
+    assert cv.time_is_zero(Time())
+
+
+def test_path_round_trip_and_headings():
+    pts = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]])
+    msg = cv.path_from_points(pts, 'map', Time())
+    np.testing.assert_allclose(cv.points_from_path(msg), pts)
+    yaws = [cv.yaw_from_quaternion(p.pose.orientation) for p in msg.poses]
+    assert yaws == pytest.approx([0.0, math.pi / 2, math.pi / 2])
+    assert all(p.header.frame_id == 'map' for p in msg.poses)
+
+
+def _odom(x, y, yaw, frame='odom', stamp=None):
+    msg = Odometry()
+    msg.header.frame_id = frame
+    if stamp is not None:
+        msg.header.stamp = cv.seconds_to_time(stamp)
+    msg.pose.pose.position.x = x
+    msg.pose.pose.position.y = y
+    msg.pose.pose.orientation = cv.quaternion_from_yaw(yaw)
+    return msg
+
+
+def test_odometry_input_frames_offset_and_age():
+    odom = OdometryInput('odom', (1.0, 0.0, math.pi / 2))
+    assert odom.update(_odom(1.0, 0.0, 0.0, frame='world'), now=10.0) == WRONG_FRAME
+    assert odom.pose is None
+    assert odom.update(_odom(1.0, 0.0, 0.0, stamp=9.5), now=10.0) == OK
+    np.testing.assert_allclose(odom.pose, [1.0, 1.0, math.pi / 2], atol=1e-12)
+    # Age counts from the older of stamp and receipt.
+    assert odom.age(10.0) == pytest.approx(0.5)
+    assert odom.fresh_pose(10.0, 0.4) is None
+    assert odom.fresh_pose(10.0, 0.6) is not None
+    # A stamp from a clock ahead: receipt time rules.
+    odom.update(_odom(1.0, 0.0, 0.0, stamp=50.0), now=11.0)
+    assert odom.age(12.0) == pytest.approx(1.0)
+    assert odom.update(_odom(math.nan, 0.0, 0.0, stamp=11.0), now=11.0) == NON_FINITE
+    assert odom.pose is None and odom.age(11.0) == math.inf
+
+
+def test_integrate_body_twist_exact_arcs():
+    # Unicycle at 1 m/s, 1 rad/s for pi seconds: a half circle of radius 1 to the left.
+    np.testing.assert_allclose(integrate_body_twist((0.0, 0.0, 0.0), 1.0, 0.0, 1.0, math.pi),
+                               [0.0, 2.0, -math.pi], atol=1e-12)
+    # Holonomic sideways motion of a robot facing +y goes to -x.
+    np.testing.assert_allclose(integrate_body_twist((0.0, 0.0, math.pi / 2), 0.0, 1.0, 0.0,
+                                                    2.0), [-2.0, 0.0, math.pi / 2],
+                               atol=1e-12)
+    poses = integrate_body_twist((0.0, 0.0, 0.0), 1.0, 0.0, 0.0, np.array([0.5, 1.0]))
+    np.testing.assert_allclose(poses[:, 0], [0.5, 1.0])
+
+
+def test_predict_path_follows_a_linear_field_to_the_goal():
+    goal = np.array([1.0, 2.0])
+    path = predict_path(lambda p: -(np.asarray(p) - goal), [4.0, 6.0], goal, 0.01)
+    np.testing.assert_allclose(path[0], [4.0, 6.0])
+    assert np.linalg.norm(path[-1] - goal) <= 0.01
+    # The streamline of -(p - goal) is the straight segment.
+    d = path - goal
+    cross = d[:, 0] * 0.8 - d[:, 1] * 0.6
+    np.testing.assert_allclose(cross, 0.0, atol=1e-9)
+
+
+def test_plan_mission_cycle_and_path():
+    ids = [1, 2, 3]
+    c = np.array([[np.nan, 1.0, 10.0], [10.0, np.nan, 1.0], [1.0, 10.0, np.nan]])
+    seq, legs = plan_mission(ids, c, [1, 2, 3], start=2)
+    assert seq == [2, 3, 1, 2] and legs == [1.0, 1.0, 1.0]
+    seq, legs = plan_mission(ids, c, [3, 1], start=3, return_to_start=False)
+    assert seq == [3, 1] and legs == [1.0]
+    assert plan_mission(ids, c, [2], start=2) == ([2], [])
