@@ -48,12 +48,12 @@ def test_euler_circuit_covers_every_ordered_pair():
     assert len(pairs) == 12 and len(set(pairs)) == 12 and walk[0] == walk[-1]
 
 
-@pytest.fixture(scope='module')
-def loop(domain_id, trained_policy_dir, tmp_path_factory):  # noqa: F811
+@pytest.fixture
+def loop(domain_id, trained_policy_dir, tmp_path):  # noqa: F811
     from ahpf_nav_ros.core.policy_set import PolicySet
 
     policy = PolicySet.load(trained_policy_dir)
-    logs = tmp_path_factory.mktemp('closed_loop')
+    logs = tmp_path
     start = policy.workspace.waypoint(policy.waypoint_ids[0]).center
     harness = RosHarness(domain_id)
     sim = node_process('ahpf_nav_ros.ros.sim_node', domain_id, logs / 'sim.log', {
@@ -108,3 +108,49 @@ def test_robot_reaches_every_waypoint_from_every_other_in_free_space(loop):
     assert np.all(policy.workspace.contains(xy))
     # The robot did travel: the path visits all four regions.
     assert {policy.waypoint_for(p) for p in xy} >= set(policy.waypoint_ids)
+
+
+def test_diff_drive_robot_reaches_a_waypoint_behind_the_obstacles(domain_id,  # noqa: F811
+                                                                  trained_policy_dir,  # noqa: F811
+                                                                  tmp_path):
+    """A unicycle (diff-drive planner, point offset) from waypoint 1 to waypoint 3."""
+    from ahpf_nav_ros.core.policy_set import PolicySet
+
+    policy = PolicySet.load(trained_policy_dir)
+    start = policy.workspace.waypoint(1).center
+    goal = np.asarray(policy.workspace.waypoint(3).center)
+    ns = ['-r', '__ns:=/diff']
+    # Facing away from the goal, so the robot must turn first.
+    sim = node_process('ahpf_nav_ros.ros.sim_node', domain_id, tmp_path / 'sim.log', {
+        'workspace_file': PAPER_WORKSPACE, 'rate_hz': 100.0, 'robot_model': 'unicycle',
+        'initial_pose': [float(start[0]), float(start[1]), -0.5]}, ns)
+    planner = node_process('ahpf_nav_ros.ros.planner_node', domain_id,
+                           tmp_path / 'planner.log', {
+                               'policy_dir': trained_policy_dir, 'drive_mode': 'diff_drive',
+                               'max_linear_speed': 2.0, 'max_angular_speed': 4.0,
+                               'lookahead_offset': 0.05, 'goal_tolerance': TOLERANCE}, ns)
+    harness = RosHarness(domain_id, name='diff_probe')
+    try:
+        odom = harness.collect(Odometry, '/diff/odom', 100)
+        reached = harness.collect(Bool, '/diff/planner_node/goal_reached', LATCHED)
+        collisions = harness.collect(UInt32, '/diff/sim_node/collisions', LATCHED)
+        goal_pub = harness.publisher(PoseStamped, '/diff/goal_pose')
+        assert wait_until(lambda: goal_pub.get_subscription_count() > 0
+                          and odom.count() > 0 and collisions.count() > 0)
+        goal_pub.publish(cv.pose_stamped(goal[0], goal[1], 0.0, 'map',
+                                         harness.node.get_clock().now().to_msg()))
+        _, done = reached.wait_for(lambda m: m.data, timeout=3 * WAIT_S)
+        assert done is not None, planner.output()[-2000:]
+        _, rest = odom.wait_for(lambda m: m.twist.twist.linear.x == 0.0
+                                and m.twist.twist.angular.z == 0.0, start=odom.count())
+        assert np.hypot(*(cv.pose_from_odometry(rest)[:2] - goal)) <= TOLERANCE + 0.01
+        assert collisions.last().data == 0, sim.output()
+        msgs = odom.snapshot()
+        xy = np.array([cv.pose_from_odometry(m)[:2] for m in msgs])
+        assert np.all(policy.workspace.contains(xy))
+        # A unicycle: never any sideways velocity.
+        assert all(m.twist.twist.linear.y == 0.0 for m in msgs)
+    finally:
+        codes = (sim.stop(), planner.stop())
+        harness.close()
+    assert codes == (0, 0)

@@ -26,7 +26,10 @@ Control
     scaled together to the speed limits. With ``publish_on_odom`` (default) every
     odometry message produces its command at once, which removes up to one timer period
     of latency; the timer at ``control_rate_hz`` then only acts when no odometry arrived
-    in the last period (the stale-odometry watchdog).
+    in the last period (the stale-odometry watchdog), and runs only while a goal is
+    active. ``benchmarks/bench_ros_latency.py`` measures odometry -> cmd_vel through DDS
+    between processes: well under a millisecond in the median with ``publish_on_odom``,
+    against about half a timer period (25 ms at 20 Hz) with the timer alone.
 """
 
 import math
@@ -179,6 +182,9 @@ class PlannerNode(Node):
         self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, 10)
         self.create_subscription(Odometry, 'odom', self._on_odom, ODOM_QOS)
         self._timer = self.create_timer(1.0 / self._rate, self._on_timer)
+        # The timer has work only while a goal is active: idle, it would cost CPU for
+        # nothing (measured ~9 % of a core at 200 Hz).
+        self._timer.cancel()
         self.add_on_set_parameters_callback(self._validate_parameter_update)
         self.add_post_set_parameters_callback(self._apply_parameter_update)
         self.get_logger().info(
@@ -283,6 +289,7 @@ class PlannerNode(Node):
             self._goal = None
             self._goal_id = None
             self._state = 'idle'
+            self._timer.cancel()
             self._reached_pub.publish(Bool(data=False))
             # Stop even if idle: the rejected goal may have been meant to replace a
             # motion commanded by someone else, and a zero twist is always safe.
@@ -294,6 +301,9 @@ class PlannerNode(Node):
         self._goal_id = wid
         self._field = field_for_goal(self._policy, wid, goal)
         self._state = 'active'
+        if self._timer.is_canceled():
+            self._commanded_since_tick = False
+            self._timer.reset()
         self._reached_pub.publish(Bool(data=False))
         self.get_logger().info(
             f'goal ({goal[0]:.3f}, {goal[1]:.3f}) accepted: waypoint {wid}')
@@ -384,6 +394,7 @@ class PlannerNode(Node):
         distance = math.hypot(pose[0] - goal[0], pose[1] - goal[1])
         if distance <= self._tolerance:
             self._state = 'reached'
+            self._timer.cancel()
             self._cmd_pub.publish(Twist())
             self._reached_pub.publish(Bool(data=True))
             self.get_logger().info(
