@@ -32,10 +32,15 @@ class TrainingConfig:
         Constraint points per panel, including points near both panel ends.
     safety_margin : float
         Required inward speed ``n . u`` at constraint points, m/s.
+    constraint_goal_grid : int
+        Goals per axis over each region whose fields the QP makes safe (``p_G``).
     dense_factor : int
         Dense safety check: boundary points per constraint point.
     dense_goal_grid : int
         Dense safety check: goals per axis over each region.
+    qp_solver : str
+        Per-goal QP solver: ``'nnls'`` (Lawson-Hanson least-distance programme, exact)
+        or ``'osqp'``.
     cutting_plane_rounds : int
         How often the initial QP is re-solved with the dense check's violations added.
     ridge : float
@@ -83,11 +88,13 @@ class TrainingConfig:
     panel_end_trim: float = 0.5
     rbf_grid: int = 3
     rbf_overlap: float = 0.6
-    safety_points_per_panel: int = 4
-    safety_margin: float = 0.05
+    safety_points_per_panel: int = 8
+    safety_margin: float = 0.1
+    constraint_goal_grid: int = 5
     dense_factor: int = 10
     dense_goal_grid: int = 7
-    cutting_plane_rounds: int = 4
+    qp_solver: str = 'nnls'
+    cutting_plane_rounds: int = 8
     ridge: float = 1e-6
     rollout_max_time: float = 60.0
     rollout_max_step: float = 0.02
@@ -148,7 +155,7 @@ class TrainingConfig:
     def validate(self, key='training'):
         """Check ranges; raise :class:`WorkspaceError` naming the field."""
         choices = {'basis_kind': ('panel', 'point'), 'method': ('qp', 'pgd', 'initial'),
-                   'warm_start': ('eikonal', 'min_norm')}
+                   'warm_start': ('eikonal', 'min_norm'), 'qp_solver': ('nnls', 'osqp')}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise WorkspaceError(f'{key}.{name}', f'must be one of {allowed}')
@@ -166,7 +173,8 @@ class TrainingConfig:
         if self.ridge < 0:
             raise WorkspaceError(f'{key}.ridge', 'must be non-negative')
         minimum = {'rbf_grid': 1, 'safety_points_per_panel': 2, 'dense_factor': 1,
-                   'dense_goal_grid': 2, 'cutting_plane_rounds': 0, 'iterations': 0,
+                   'dense_goal_grid': 2, 'constraint_goal_grid': 1,
+                   'cutting_plane_rounds': 0, 'iterations': 0,
                    'boundary_starts': 4, 'pgd_steps_per_refresh': 1,
                    'pgd_projection_sweeps': 1, 'pgd_batch': 1}
         for name, low in minimum.items():

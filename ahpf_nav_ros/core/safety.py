@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ahpf_nav_ros.core.policy import FatasPolicy, RbfGoalFeatures
-from ahpf_nav_ros.core.qp import GoalBlock, solve_policy_qp
+from ahpf_nav_ros.core.qp import GoalBlock, solve_per_goal, solve_policy_qp
 
 
 def constraint_fractions(count):
@@ -132,22 +132,23 @@ def dense_check(policy, panels, waypoint, config):
                         len(points), len(goals), worst > 0)
 
 
-def _normalised_rows(basis, points, normals, goal, margin):
+def normalised_rows(basis, points, normals, goal, margin):
+    """:func:`safety_rows` scaled to unit row norm (same feasible set).
+
+    Rows scale with ``r^2`` (up to ~50 on a 5 m map); unit rows keep OSQP well
+    conditioned.
+    """
     A, b = safety_rows(basis, points, normals, goal, margin)
-    # Rows scale with r^2 (up to ~50 on a 5 m map); unit rows keep OSQP well conditioned
-    # without changing the feasible set.
     scale = np.maximum(np.linalg.norm(A, axis=1), 1e-12)
     return A / scale[:, None], b / scale
 
 
-def solve_safe_qp(basis, features, goals, points, normals, margin, fit=None, ridge=0.0,
-                  warm_start=None, max_rounds=30, log=None):
-    """Solve a policy QP with the safety rows of every (goal, point) pair.
+def solve_safe(basis, features, goals, points, normals, margins, fit=None, ridge=0.0,
+               warm_start=None, solver='nnls'):
+    """Solve a policy QP whose fields are safe at every (goal, point) pair.
 
-    Rows are generated lazily: the QP starts with one row per panel and goal, and each
-    round adds the rows that the current solution violates, until none is violated.
-    Inactive rows do not change a convex QP's solution, so the result is that of the
-    full problem at a fraction of the cost.
+    Per goal when there are no more goals than RBF features (the usual case: the goals
+    are the RBF centres), otherwise in the lifted form.
 
     Parameters
     ----------
@@ -157,71 +158,44 @@ def solve_safe_qp(basis, features, goals, points, normals, margin, fit=None, rid
         Goals whose fields must be safe, metres.
     points, normals : ndarray, shape (R, 2)
         Constraint points and inward normals.
-    margin : float
-        Required inward speed, m/s.
-    fit : list of (B, c, weight) or None
+    margins : ndarray, shape (M,)
+        Required inward speed per goal, m/s.
+    fit : list of (B, c, weight), optional
         Per-goal fit terms (see :class:`GoalBlock`); None for the minimum-norm QP.
     ridge : float
     warm_start : ndarray, shape (F, K), optional
-    max_rounds : int
-    log : callable, optional
+    solver : str
+        ``'nnls'`` (exact least-distance programme) or ``'osqp'``, for the per-goal
+        split; the lifted form always uses OSQP.
 
     Returns
     -------
-    W_free : ndarray, shape (F, K)
-    stats : dict
+    QpResult
     """
-    all_rows = [_normalised_rows(basis, points, normals, g, margin) for g in goals]
     s_goals = features(goals)
-    n_per = len(points)
-    # Seed with every fourth row per goal (about one per panel).
-    active = [np.arange(0, n_per, 4) for _ in goals]
-    W = warm_start
-    stats = {'rounds': 0, 'solve_s': 0.0, 'setup_s': 0.0, 'iterations': 0}
-    for round_index in range(max_rounds):
-        blocks = []
-        for j, (A, b) in enumerate(all_rows):
-            idx = active[j]
-            blk = GoalBlock(s_goals[j], A[idx], b[idx])
-            if fit is not None:
-                blk.B, blk.c, blk.weight = fit[j]
-            blocks.append(blk)
-        result = solve_policy_qp(blocks, ridge=ridge, min_norm=fit is None, warm_start=W)
-        W = result.W_free
-        stats['rounds'] = round_index + 1
-        stats['solve_s'] += result.solve_time
-        stats['setup_s'] += result.setup_time
-        stats['iterations'] += result.iterations
-        stats['variables'] = result.n_variables
-        stats['constraints'] = result.n_constraints
-        stats['status'] = result.status
-        added = 0
-        for j, (A, b) in enumerate(all_rows):
-            slack = A @ (W.T @ s_goals[j]) - b
-            # Tolerance: OSQP's polished solutions sit on the active rows to ~1e-6.
-            violated = np.flatnonzero(slack < -1e-4 * max(margin, 1e-3))
-            violated = np.setdiff1d(violated, active[j])
-            if len(violated):
-                violated = violated[np.argsort(slack[violated])[:200]]
-                active[j] = np.union1d(active[j], violated)
-                added += len(violated)
-        if log:
-            log(f'    QP round {round_index}: {result.n_constraints} rows, '
-                f'{result.solve_time:.2f} s, {added} rows added')
-        if not added:
-            break
-    stats['active_rows'] = int(sum(len(a) for a in active))
-    stats['candidate_rows'] = int(n_per * len(goals))
-    return W, stats
+    blocks = []
+    for j, g in enumerate(goals):
+        A, b = normalised_rows(basis, points, normals, g, margins[j])
+        blk = GoalBlock(s_goals[j], A, b)
+        if fit is not None:
+            blk.B, blk.c, blk.weight = fit[j]
+        blocks.append(blk)
+    if len(goals) <= len(features):
+        kwargs = {'eps': 1e-4} if solver == 'osqp' else {}
+        return solve_per_goal(blocks, s_goals, ridge=ridge, min_norm=fit is None,
+                              warm_start=warm_start, solver=solver, **kwargs)
+    return solve_policy_qp(blocks, ridge=ridge, min_norm=fit is None, warm_start=warm_start)
 
 
 def initial_policy(basis, panels, waypoint, config, log=None):
     """The safe, convergent minimum-norm policy of eq. 13, with cutting planes.
 
-    The QP is posed for the RBF centres as goals and the sampled constraint points
-    (margin ``safety_margin``). Where the dense check (a finer goal grid and a boundary
-    sample ``dense_factor`` times denser) finds an inward speed below half the margin,
-    those points and goals join the constraints and the QP is re-solved, up to
+    The QP is posed for the RBF centres as goals (``p_G``) and the sampled constraint
+    points, with margin ``safety_margin``. The dense check (a finer goal grid, a
+    boundary sample ``dense_factor`` times denser) then looks for inward speeds below
+    half the margin. Points where it finds them join the constraints, and the margin
+    of a centre whose neighbouring goals fall short is raised by the shortfall (the
+    field between centres is an interpolation); then the QP is solved again, up to
     ``cutting_plane_rounds`` times.
 
     Parameters
@@ -242,35 +216,64 @@ def initial_policy(basis, panels, waypoint, config, log=None):
     features = RbfGoalFeatures.for_region(waypoint, config.rbf_grid, config.rbf_overlap)
     points, normals = panels.sample(constraint_fractions(config.safety_points_per_panel))
     goals = features.centers.copy()
+    margins = np.full(len(goals), config.safety_margin)
     dense_count = config.safety_points_per_panel * config.dense_factor
     dense_pts, dense_nrm = panels.sample(np.linspace(0.0, 1.0, dense_count))
     dense_goals = region_goal_grid(waypoint, config.dense_goal_grid)
+    nearest = np.argmin(np.sum((dense_goals[:, None] - goals[None]) ** 2, axis=2), axis=1)
+    target = 0.5 * config.safety_margin
     rounds = []
     W = None
     t0 = time.perf_counter()
     for round_index in range(config.cutting_plane_rounds + 1):
-        W, stats = solve_safe_qp(basis, features, goals, points, normals,
-                                 config.safety_margin, warm_start=W)
+        try:
+            result = solve_safe(basis, features, goals, points, normals, margins,
+                                warm_start=W, solver=config.qp_solver)
+        except RuntimeError:
+            # Raised margins can make the rows infeasible: fall back to the base margin
+            # with the added points, and stop if even that fails.
+            if W is None or np.allclose(margins, config.safety_margin):
+                if W is None:
+                    raise RuntimeError(f'initial policy QP infeasible for waypoint '
+                                       f'{waypoint.id}') from None
+                break
+            margins[:] = config.safety_margin
+            continue
+        if result.status != 'solved' or not np.all(np.isfinite(result.W_free)):
+            if log:
+                log(f'  initial QP {round_index}: solver {result.status}; keeping round '
+                    f'{round_index - 1}')
+            if W is None:
+                raise RuntimeError(f'initial policy QP failed for waypoint {waypoint.id}: '
+                                   f'{result.status}')
+            break
+        W = result.W_free
         policy = FatasPolicy.from_free_weights(basis, features, W)
-        margins = dense_margins(policy, dense_pts, dense_nrm, dense_goals)
-        worst = float(margins.min())
-        stats.update({'round': round_index, 'goals': len(goals), 'points': len(points),
-                      'dense_worst_margin': worst})
-        rounds.append(stats)
+        dense = dense_margins(policy, dense_pts, dense_nrm, dense_goals)
+        worst = float(dense.min())
+        rounds.append({'round': round_index, 'goals': len(goals), 'points': len(points),
+                       'variables': result.n_variables, 'constraints': result.n_constraints,
+                       'setup_s': result.setup_time, 'solve_s': result.solve_time,
+                       'iterations': result.iterations, 'status': result.status,
+                       'dense_worst_margin': worst})
         if log:
             log(f'  initial QP {round_index}: {len(goals)} goals x {len(points)} points, '
-                f'{stats["active_rows"]} active rows, {stats["solve_s"]:.2f} s, '
+                f'{result.solve_time + result.setup_time:.2f} s, '
                 f'dense worst margin {worst:+.4f} m/s')
-        if worst > 0.5 * config.safety_margin or round_index == config.cutting_plane_rounds:
+        if worst > 0 or round_index == config.cutting_plane_rounds:
             break
-        bad = margins < 0.5 * config.safety_margin
-        bad_points = np.flatnonzero(bad.any(axis=0))
+        bad_points = np.flatnonzero((dense < target).any(axis=0))
         points = np.concatenate([points, dense_pts[bad_points]])
         normals = np.concatenate([normals, dense_nrm[bad_points]])
-        for j in np.flatnonzero(bad.any(axis=1)):
-            if not np.any(np.all(np.isclose(goals, dense_goals[j]), axis=1)):
-                goals = np.concatenate([goals, dense_goals[j][None]])
+        # Half the shortfall: the new points already recover part of it, and a margin
+        # raised too far makes the QP infeasible.
+        shortfall = 0.5 * np.maximum(target - dense.min(axis=1), 0.0)
+        for j in range(len(goals)):
+            mine = shortfall[nearest == j]
+            if len(mine):
+                margins[j] += mine.max()
+    policy = FatasPolicy.from_free_weights(basis, features, W)
     report = dense_check(policy, panels, waypoint, config)
     info = {'qp_rounds': rounds, 'time_s': time.perf_counter() - t0,
-            'safety': report.to_dict()}
+            'margins': margins.tolist(), 'safety': report.to_dict()}
     return policy, info
