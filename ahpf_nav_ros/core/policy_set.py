@@ -1,0 +1,227 @@
+"""A trained policy directory: ``manifest.json`` plus one ``waypoint_<id>.npz`` each.
+
+Every file is written atomically (temporary file in the same directory, then
+``os.replace``), the npz files first and the manifest last, so an interrupted write
+leaves the previous directory intact. The manifest records each npz file's sha256;
+:meth:`PolicySet.load` refuses a file whose hash differs, a manifest whose workspace
+does not hash to what it says, or arrays that do not fit together.
+"""
+
+import hashlib
+import io
+import json
+import os
+import tempfile
+
+import numpy as np
+
+from ahpf_nav_ros.core.costs import matrix_from_json
+from ahpf_nav_ros.core.errors import PolicyError, WorkspaceError
+from ahpf_nav_ros.core.policy import FatasPolicy
+from ahpf_nav_ros.core.workspace import Workspace, as_points
+
+SCHEMA_VERSION = 1
+MANIFEST = 'manifest.json'
+
+
+def waypoint_file(wid):
+    """File name of a waypoint's policy."""
+    return f'waypoint_{wid}.npz'
+
+
+def atomic_write(path, data):
+    """Write bytes to ``path`` atomically (same-directory temp file + rename)."""
+    directory = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix='.tmp-', dir=directory)
+    try:
+        with os.fdopen(fd, 'wb') as stream:
+            stream.write(data)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def policy_bytes(policy):
+    """The npz serialisation of a policy (numeric arrays only)."""
+    buffer = io.BytesIO()
+    np.savez(buffer, **policy.to_arrays())
+    return buffer.getvalue()
+
+
+def sha256_file(path):
+    """sha256 (hex) of a file's bytes."""
+    with open(path, 'rb') as stream:
+        return hashlib.sha256(stream.read()).hexdigest()
+
+
+def write_policy(directory, wid, policy):
+    """Write one waypoint's npz atomically; return ``(file name, sha256)``."""
+    data = policy_bytes(policy)
+    name = waypoint_file(wid)
+    atomic_write(os.path.join(directory, name), data)
+    return name, hashlib.sha256(data).hexdigest()
+
+
+def write_manifest(directory, manifest):
+    """Write ``manifest.json`` atomically."""
+    text = json.dumps(manifest, indent=1, sort_keys=True, allow_nan=False)
+    atomic_write(os.path.join(directory, MANIFEST), text.encode())
+
+
+def read_manifest(directory):
+    """Parse ``manifest.json``; PolicyError if missing or malformed."""
+    path = os.path.join(os.fspath(directory), MANIFEST)
+    if not os.path.isdir(os.fspath(directory)):
+        raise PolicyError(f'policy directory {directory} does not exist')
+    try:
+        with open(path, encoding='utf-8') as stream:
+            manifest = json.load(stream)
+    except FileNotFoundError:
+        raise PolicyError(f'{path} is missing: not a policy directory '
+                          '(run train_policies first)') from None
+    except (OSError, ValueError) as exc:
+        raise PolicyError(f'{path} is unreadable or not valid JSON: {exc}') from None
+    if not isinstance(manifest, dict):
+        raise PolicyError(f'{path}: the manifest must be a JSON object')
+    version = manifest.get('schema_version')
+    if version != SCHEMA_VERSION:
+        raise PolicyError(f'{path}: schema_version {version!r} is not supported '
+                          f'(expected {SCHEMA_VERSION})')
+    return manifest
+
+
+class PolicySet:
+    """The trained policies of one workspace.
+
+    Parameters
+    ----------
+    workspace : Workspace
+    policies : dict of int -> FatasPolicy
+    manifest : dict, optional
+    """
+
+    def __init__(self, workspace, policies, manifest=None):
+        self.workspace = workspace
+        self.policies = dict(policies)
+        self.manifest = manifest or {}
+        self._cache_goal = None
+        self._cache = None
+
+    @property
+    def waypoint_ids(self):
+        """Waypoint ids in workspace order."""
+        return [wid for wid in self.workspace.waypoint_ids if wid in self.policies]
+
+    def policy(self, wid):
+        """The policy of waypoint ``wid``."""
+        return self.policies[wid]
+
+    def waypoint_for(self, goal):
+        """Id of the waypoint whose region holds ``goal`` (2,), or None."""
+        return self.workspace.waypoint_for(goal)
+
+    def velocity(self, p, goal):
+        """Field velocity toward ``goal``, world frame, m/s, unsaturated.
+
+        Parameters
+        ----------
+        p : array_like, shape (2,) or (N, 2)
+            Robot positions, metres.
+        goal : array_like, shape (2,)
+            Goal inside a waypoint region, metres.
+
+        Returns
+        -------
+        ndarray, shape (2,) or (N, 2)
+
+        Raises
+        ------
+        ValueError
+            If the goal lies in no waypoint region.
+        """
+        goal = np.asarray(goal, dtype=float)
+        if self._cache_goal is None or not np.array_equal(goal, self._cache_goal):
+            wid = self.waypoint_for(goal)
+            if wid is None or wid not in self.policies:
+                raise ValueError(f'goal {goal.tolist()} lies in no waypoint region')
+            policy = self.policies[wid]
+            goals = goal.reshape(1, 2).copy()
+            self._cache = (policy, goals, np.ascontiguousarray(policy.weights(goals)))
+            self._cache_goal = goal.copy()
+        policy, goals, weights = self._cache
+        pts, single = as_points(p)
+        out = policy.velocity_for(pts, np.zeros(len(pts), dtype=np.int64), goals, weights)
+        return out[0] if single else out
+
+    def transition_costs(self, kind='final'):
+        """Transition costs stored in the manifest.
+
+        Parameters
+        ----------
+        kind : str
+            ``'final'`` or ``'initial'``.
+
+        Returns
+        -------
+        ids : list of int
+        costs : ndarray, shape (n, n)
+            Row = start, column = goal; NaN on the diagonal.
+        """
+        table = self.manifest.get('transition_costs', {})
+        if kind not in table:
+            raise KeyError(f'the manifest has no {kind!r} transition costs')
+        return list(table['ids']), matrix_from_json(table[kind])
+
+    # ------------------------------------------------------------------ files
+
+    @classmethod
+    def load(cls, directory):
+        """Load and verify a policy directory.
+
+        Raises
+        ------
+        PolicyError
+            Missing directory or manifest, a file whose sha256 differs from the
+            manifest, a workspace that does not match its hash, or arrays that do not
+            fit the workspace.
+        """
+        directory = os.fspath(directory)
+        manifest = read_manifest(directory)
+        try:
+            workspace = Workspace.from_dict(manifest['workspace'])
+        except KeyError:
+            raise PolicyError(f'{directory}: the manifest has no workspace') from None
+        except WorkspaceError as exc:
+            raise PolicyError(f'{directory}: the manifest workspace is invalid: {exc}') from None
+        if workspace.content_hash() != manifest.get('workspace_hash'):
+            raise PolicyError(f'{directory}: the manifest workspace does not match its hash '
+                              '(edited by hand?)')
+        entries = manifest.get('waypoints')
+        if not isinstance(entries, list) or not entries:
+            raise PolicyError(f'{directory}: the manifest lists no waypoint policies')
+        policies = {}
+        for entry in entries:
+            wid = entry.get('id')
+            if wid not in workspace.waypoint_ids:
+                raise PolicyError(f'{directory}: policy for waypoint {wid!r}, which the '
+                                  'workspace does not have')
+            path = os.path.join(directory, str(entry.get('file')))
+            if not os.path.isfile(path):
+                raise PolicyError(f'{path} is missing')
+            if sha256_file(path) != entry.get('sha256'):
+                raise PolicyError(f'{path} does not match the sha256 in the manifest '
+                                  '(corrupt or modified)')
+            try:
+                with np.load(path, allow_pickle=False) as arrays:
+                    policy = FatasPolicy.from_arrays({k: arrays[k] for k in arrays.files})
+            except (OSError, ValueError, KeyError) as exc:
+                raise PolicyError(f'{path} is not a valid policy file: {exc}') from None
+            policies[wid] = policy
+        sizes = {len(p.basis) for p in policies.values()}
+        if len(sizes) != 1:
+            raise PolicyError(f'{directory}: the waypoint policies use different bases')
+        return cls(workspace, policies, manifest)
