@@ -1,0 +1,66 @@
+"""Session fixtures shared by the core tests (no ROS imports, nothing autouse).
+
+The paper workspace's safe initial policies are expensive (~15 s for the four
+waypoints), so they are computed once per session: once directly with
+``safety.initial_policy`` (the in-memory policies) and once through
+``pipeline.train_workspace(method='initial')`` into a temporary directory (the saved and
+reloaded policy set). Core modules are imported inside the fixtures so that collecting
+the ROS tests does not pay for them.
+"""
+
+import os
+
+import pytest
+
+PAPER_YAML = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                          'config', 'paper_workspace.yaml')
+
+
+@pytest.fixture(scope='session')
+def paper_workspace():
+    """The paper workspace (config/paper_workspace.yaml)."""
+    from ahpf_nav_ros.core.workspace import Workspace
+
+    return Workspace.from_yaml(PAPER_YAML)
+
+
+@pytest.fixture(scope='session')
+def paper_config(paper_workspace):
+    """The trainer settings of the paper file (its ``training:`` is empty: defaults)."""
+    return paper_workspace.training_config
+
+
+@pytest.fixture(scope='session')
+def paper_basis(paper_workspace, paper_config):
+    """``(panels, basis)`` of the paper workspace with the default settings."""
+    from ahpf_nav_ros.core.basis import build_basis
+
+    return build_basis(paper_workspace, paper_config)
+
+
+@pytest.fixture(scope='session')
+def paper_initial(paper_workspace, paper_config, paper_basis):
+    """Per waypoint id ``(policy, info)`` from ``safety.initial_policy`` with defaults."""
+    from ahpf_nav_ros.core.safety import initial_policy
+
+    panels, basis = paper_basis
+    return {wp.id: initial_policy(basis, panels, wp, paper_config)
+            for wp in paper_workspace.waypoints}
+
+
+@pytest.fixture(scope='session')
+def paper_policy_dir(tmp_path_factory, paper_workspace, paper_config):
+    """``(directory, PolicySet, log lines)`` of ``train_workspace(method='initial')``.
+
+    Tests that modify files must copy the directory first.
+    """
+    from dataclasses import replace
+
+    from ahpf_nav_ros.core.pipeline import train_workspace
+
+    out = tmp_path_factory.mktemp('paper_policies')
+    lines = []
+    policy_set = train_workspace(paper_workspace, out,
+                                 config=replace(paper_config, method='initial'), jobs=1,
+                                 log=lines.append)
+    return out, policy_set, lines

@@ -1,0 +1,161 @@
+"""The safe initial policies of the paper workspace: dense safety and convergence.
+
+For every waypoint the initial policy (``safety.initial_policy`` with the default
+settings, computed once per session in ``conftest.py``) must
+
+* pass the library's dense check;
+* point strictly inward (``n . u > 0``) on an independent, denser boundary sample:
+  every free-space ring walked with shapely every 2 mm, inward normals taken from the
+  edge direction and verified by point-in-polygon tests, corners checked with both
+  neighbouring edges' normals;
+* bring 1,000 seeded random free-space starts to random goals in its region without
+  any trajectory leaving the workspace.
+"""
+
+import numpy as np
+import pytest
+import shapely
+
+from ahpf_nav_ros.core.rollout import CONVERGED, rollout_policy
+from ahpf_nav_ros.core.safety import (constraint_fractions, dense_check, region_goal_grid,
+                                      safety_rows)
+
+SPACING = 0.002   # metres between independent boundary samples
+WAYPOINT_IDS = [1, 2, 3, 4]
+
+
+def boundary_samples(free_space, spacing):
+    """Points every ``spacing`` metres along each ring of a polygon, edge by edge.
+
+    Each edge contributes its start, its end and the points in between, all with that
+    edge's inward unit normal, so corners are checked against both edges.
+
+    Returns
+    -------
+    points, normals : ndarray, shape (N, 2)
+    """
+    points, normals = [], []
+    for ring in [free_space.exterior] + list(free_space.interiors):
+        coords = np.asarray(ring.coords)
+        seg = np.diff(coords, axis=0)
+        lengths = np.hypot(seg[:, 0], seg[:, 1])
+        cum = np.concatenate([[0.0], np.cumsum(lengths)])
+        for i, length in enumerate(lengths):
+            count = int(np.ceil(length / spacing)) + 1
+            dist = cum[i] + np.linspace(0.0, length, count)
+            pts = shapely.get_coordinates(shapely.line_interpolate_point(ring, dist))
+            tangent = seg[i] / length
+            left = np.array([-tangent[1], tangent[0]])
+            # which side is free, decided by shapely rather than by ring orientation
+            mid = coords[i] + seg[i] / 2
+            probe = 1e-6
+            inside_left = free_space.contains(shapely.Point(mid + probe * left))
+            inside_right = free_space.contains(shapely.Point(mid - probe * left))
+            assert inside_left != inside_right
+            normal = left if inside_left else -left
+            points.append(pts)
+            normals.append(np.tile(normal, (len(pts), 1)))
+    return np.concatenate(points), np.concatenate(normals)
+
+
+@pytest.fixture(scope='module')
+def dense_boundary(paper_workspace):
+    return boundary_samples(paper_workspace.free_space, SPACING)
+
+
+def test_independent_boundary_sample_is_dense_and_on_the_boundary(paper_workspace,
+                                                                  dense_boundary):
+    points, normals = dense_boundary
+    free = paper_workspace.free_space
+    perimeter = free.exterior.length + sum(r.length for r in free.interiors)
+    assert len(points) >= perimeter / SPACING
+    assert np.max(shapely.distance(free.boundary, shapely.points(points))) < 1e-12
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0)
+
+
+@pytest.mark.parametrize('wid', WAYPOINT_IDS)
+def test_initial_policy_passes_the_dense_check(paper_workspace, paper_config, paper_basis,
+                                               paper_initial, wid):
+    panels, basis = paper_basis
+    policy, info = paper_initial[wid]
+    wp = paper_workspace.waypoint(wid)
+    report = dense_check(policy, panels, wp, paper_config)
+    assert report.passed
+    assert report.worst_margin > 0
+    assert report.n_goals == paper_config.dense_goal_grid ** 2
+    assert report.n_points == (len(panels) * paper_config.safety_points_per_panel
+                               * paper_config.dense_factor)
+    # the report stored by initial_policy is the same check
+    assert info['safety'] == report.to_dict()
+    # and the worst point really has that inward speed
+    u = policy.velocity(report.worst_point, report.worst_goal)
+    assert np.dot(report.worst_normal, u) == pytest.approx(report.worst_margin, abs=1e-12)
+
+
+@pytest.mark.parametrize('wid', WAYPOINT_IDS)
+def test_initial_policy_points_inward_on_a_2mm_boundary_sample(paper_workspace,
+                                                               paper_initial,
+                                                               dense_boundary, wid):
+    policy, _ = paper_initial[wid]
+    wp = paper_workspace.waypoint(wid)
+    rng = np.random.default_rng(100 + wid)
+    goals = np.concatenate([region_goal_grid(wp, 2), wp.center[None],
+                            rng.uniform(wp.lower, wp.upper, (4, 2))])
+    points, normals = dense_boundary
+    for goal in goals:
+        u = policy.velocity(points, goal)
+        inward = np.einsum('nd,nd->n', normals, u)
+        worst = int(np.argmin(inward))
+        assert inward[worst] > 0, (
+            f'waypoint {wid}, goal {goal}: n.u = {inward[worst]:+.5f} m/s at '
+            f'{points[worst]} (normal {normals[worst]})')
+
+
+@pytest.mark.parametrize('wid', WAYPOINT_IDS)
+def test_initial_policy_satisfies_its_own_safety_rows(paper_workspace, paper_config,
+                                                      paper_basis, paper_initial, wid):
+    """At the RBF centres (the QP's goals) the rows A y >= b hold at the constraint
+    points, with the configured margin: checks the QP and the field agree."""
+    panels, basis = paper_basis
+    policy, info = paper_initial[wid]
+    points, normals = panels.sample(constraint_fractions(paper_config.safety_points_per_panel))
+    centres = policy.features.centers
+    margins = np.asarray(info['margins'])
+    assert np.all(margins >= paper_config.safety_margin)
+    for j, g in enumerate(centres):
+        A, b = safety_rows(basis, points, normals, g, margins[j])
+        y = policy.weights(g)[0]
+        slack = A @ y - b
+        assert slack.min() > -1e-6
+        # rows are the field: n . u - margin
+        u = policy.velocity(points, g)
+        np.testing.assert_allclose(slack, np.einsum('nd,nd->n', normals, u) - margins[j],
+                                   atol=1e-9)
+
+
+def random_free_points(workspace, rng, count):
+    lo, hi = np.array(workspace.bounds[:2]), np.array(workspace.bounds[2:])
+    out = np.empty((0, 2))
+    while len(out) < count:
+        p = rng.uniform(lo, hi, (2 * count, 2))
+        out = np.concatenate([out, p[workspace.contains(p)]])
+    return out[:count]
+
+
+@pytest.mark.parametrize('wid', WAYPOINT_IDS)
+def test_initial_policy_converges_from_1000_random_starts(paper_workspace, paper_config,
+                                                          paper_initial, wid):
+    policy, _ = paper_initial[wid]
+    wp = paper_workspace.waypoint(wid)
+    rng = np.random.default_rng(2024 + wid)
+    starts = random_free_points(paper_workspace, rng, 1000)
+    goals = rng.uniform(wp.lower, wp.upper, (1000, 2))
+    res = rollout_policy(policy, paper_workspace, starts, goals, paper_config)
+    assert res.counts() == {'converged': 1000, 'left_workspace': 0, 'timed_out': 0}
+    assert np.all(res.status == CONVERGED)
+    assert np.all(np.linalg.norm(res.final - goals, axis=1) < paper_config.rollout_tolerance)
+    # no policy beats the obstacle-free optimum sqrt(alpha beta) r0^2
+    r0 = np.linalg.norm(starts - goals, axis=1)
+    bound = np.sqrt(paper_workspace.alpha * paper_workspace.beta) * r0 ** 2
+    assert np.all(np.isfinite(res.cost))
+    assert np.all(res.cost >= bound * (1 - 1e-3))
