@@ -1,0 +1,189 @@
+"""The exact least-distance / least-squares solvers against OSQP, on random problems and
+on a real safety block of the paper workspace."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ahpf_nav_ros.core.policy import RbfGoalFeatures
+from ahpf_nav_ros.core.qp import (GoalBlock, solve_ldp, solve_lsi, solve_per_goal,
+                                  solve_policy_qp)
+from ahpf_nav_ros.core.safety import (constraint_fractions, dense_check, initial_policy,
+                                      normalised_rows)
+
+# osqp 1.1 warns on every solve that a default will change; not ours to fix here
+pytestmark = pytest.mark.filterwarnings('ignore::PendingDeprecationWarning')
+
+
+def feasible_problem(rng, n, rows):
+    """``G x >= h`` with a known strictly feasible point away from the origin."""
+    G = rng.normal(size=(rows, n))
+    x0 = rng.normal(size=n) * 2.0
+    h = G @ x0 - rng.uniform(0.0, 0.5, rows)
+    return G, h
+
+
+def osqp_single(G, h, B=None, c=None, ridge=0.0, eps=1e-7):
+    blk = GoalBlock(np.ones(1), G, h, B, c, 1.0)
+    res = solve_policy_qp([blk], ridge=ridge, min_norm=B is None, eps=eps)
+    return res.W_free[0], res
+
+
+@pytest.mark.parametrize('seed', range(8))
+def test_ldp_matches_osqp_on_random_problems(seed):
+    rng = np.random.default_rng(seed)
+    n, rows = int(rng.integers(3, 12)), int(rng.integers(5, 40))
+    G, h = feasible_problem(rng, n, rows)
+    x, active = solve_ldp(G, h)
+    x_ref, res = osqp_single(G, h)
+    assert res.status == 'solved'
+    assert np.min(G @ x - h) > -1e-9 * max(1.0, np.abs(h).max())
+    assert np.min(G @ x_ref - h) > -1e-5 * max(1.0, np.abs(h).max())
+    f, f_ref = x @ x, x_ref @ x_ref
+    assert f == pytest.approx(f_ref, rel=1e-3)
+    assert f > 0          # the origin is infeasible for these problems: something is active
+    assert 1 <= active <= n + 1
+    np.testing.assert_allclose(x, x_ref, atol=1e-3 * max(1.0, np.linalg.norm(x_ref)))
+
+
+@pytest.mark.parametrize('seed', range(8))
+def test_lsi_matches_osqp_on_random_problems(seed):
+    rng = np.random.default_rng(100 + seed)
+    n, rows, fit = int(rng.integers(3, 10)), int(rng.integers(5, 30)), int(rng.integers(4, 40))
+    G, h = feasible_problem(rng, n, rows)
+    B = rng.normal(size=(fit, n))
+    c = rng.normal(size=fit) * 3.0
+    ridge = 10.0 ** rng.uniform(-6, -1)
+    x, _ = solve_lsi(B, c, ridge, G, h)
+    x_ref, res = osqp_single(G, h, B, c, ridge)
+
+    def objective(z):
+        return np.sum((B @ z - c) ** 2) + ridge * z @ z
+
+    assert np.min(G @ x - h) > -1e-9 * max(1.0, np.abs(h).max())
+    assert np.min(G @ x_ref - h) > -1e-5 * max(1.0, np.abs(h).max())
+    assert objective(x) == pytest.approx(objective(x_ref), rel=1e-3)
+    # and the constraints matter: the unconstrained least-squares point violates them
+    free = np.linalg.solve(B.T @ B + ridge * np.eye(n), B.T @ c)
+    if np.min(G @ free - h) < -1e-6:
+        assert objective(x) > objective(free)
+
+
+def test_ldp_with_feasible_origin_returns_zero():
+    rng = np.random.default_rng(7)
+    G = rng.normal(size=(10, 4))
+    h = -rng.uniform(0.1, 1.0, 10)
+    x, active = solve_ldp(G, h)
+    np.testing.assert_allclose(x, 0.0, atol=1e-15)
+    assert active == 0
+
+
+def test_ldp_reports_infeasible_problems():
+    with pytest.raises(RuntimeError, match='infeasible'):
+        solve_ldp(np.array([[1.0], [-1.0]]), np.array([1.0, 1.0]))
+    # x . g >= 1 and x . g <= -1 hidden among other random rows
+    rng = np.random.default_rng(8)
+    g = rng.normal(size=5)
+    G = np.vstack([rng.normal(size=(12, 5)), g, -g])
+    h = np.concatenate([rng.normal(size=12), [1.0, 1.0]])
+    with pytest.raises(RuntimeError, match='infeasible'):
+        solve_ldp(G, h)
+    with pytest.raises(RuntimeError, match='infeasible'):
+        solve_lsi(rng.normal(size=(8, 5)), rng.normal(size=8), 1e-3, G, h)
+
+
+@pytest.mark.parametrize('min_norm', [True, False])
+def test_per_goal_nnls_matches_osqp_on_random_blocks(min_norm):
+    rng = np.random.default_rng(11)
+    n_k, n_f, n_g = 6, 5, 3
+    S = np.hstack([np.ones((n_g, 1)), rng.uniform(0, 1, (n_g, n_f - 1))])
+    blocks = []
+    for j in range(n_g):
+        A, b = feasible_problem(rng, n_k, 15)
+        blk = GoalBlock(S[j], A, b)
+        if not min_norm:
+            blk.B, blk.c, blk.weight = rng.normal(size=(20, n_k)), rng.normal(size=20), 2.0
+        blocks.append(blk)
+    ridge = 1e-4
+    exact = solve_per_goal(blocks, S, ridge=ridge, min_norm=min_norm, solver='nnls')
+    ref = solve_per_goal(blocks, S, ridge=ridge, min_norm=min_norm, solver='osqp', eps=1e-7)
+    assert exact.status == 'solved'
+    assert ref.status == 'solved'
+
+    def objective(W):
+        total = 0.0
+        for blk, s in zip(blocks, S):
+            y = W.T @ s
+            if min_norm:
+                total += y @ y
+            else:
+                total += blk.weight * np.sum((blk.B @ y - blk.c) ** 2) + ridge * y @ y
+        return total
+
+    assert objective(exact.W_free) == pytest.approx(objective(ref.W_free), rel=1e-3)
+    assert exact.worst_row_margin > -1e-9
+    assert ref.worst_row_margin > -1e-4
+    # W = pinv(S) Y reproduces each goal's solution: S W = Y
+    Y = np.array([solve_ldp(blk.A, blk.b)[0] if min_norm else
+                  solve_lsi(np.sqrt(blk.weight) * blk.B, np.sqrt(blk.weight) * blk.c, ridge,
+                            blk.A, blk.b)[0] for blk in blocks])
+    np.testing.assert_allclose(S @ exact.W_free, Y, atol=1e-9)
+
+
+@pytest.fixture(scope='module')
+def safety_blocks(paper_workspace, paper_config, paper_basis):
+    """Normalised safety rows of three RBF centres of waypoint 1 (OSQP converges there in
+    a few hundred iterations; behind the wall, at waypoint 3, it needs tens of
+    thousands)."""
+    panels, basis = paper_basis
+    wp = paper_workspace.waypoint(1)
+    features = RbfGoalFeatures.for_region(wp, paper_config.rbf_grid, paper_config.rbf_overlap)
+    points, normals = panels.sample(constraint_fractions(paper_config.safety_points_per_panel))
+    goals = features.centers[[0, 4, 8]]
+    S = features(goals)
+    blocks = []
+    for g, s in zip(goals, S):
+        A, b = normalised_rows(basis, points, normals, g, paper_config.safety_margin)
+        blocks.append(GoalBlock(s, A, b))
+    return blocks, S
+
+
+def test_ldp_matches_osqp_on_a_real_safety_block(safety_blocks):
+    blocks, _ = safety_blocks
+    blk = blocks[1]
+    assert blk.A.shape == (944, 118)
+    x, active = solve_ldp(blk.A, blk.b)
+    x_ref, res = osqp_single(blk.A, blk.b, eps=1e-6)
+    assert res.status == 'solved'
+    assert np.min(blk.A @ x - blk.b) > -1e-9
+    assert np.min(blk.A @ x_ref - blk.b) > -1e-4
+    assert x @ x == pytest.approx(x_ref @ x_ref, rel=1e-3)
+    assert active > 0
+
+
+def test_per_goal_nnls_matches_osqp_on_real_safety_blocks(safety_blocks):
+    blocks, S = safety_blocks
+    exact = solve_per_goal(blocks, S, solver='nnls')
+    ref = solve_per_goal(blocks, S, solver='osqp', eps=1e-6)
+    assert ref.status == 'solved'
+
+    def objective(W):
+        return sum(float(np.sum((W.T @ s) ** 2)) for s in S)
+
+    assert objective(exact.W_free) == pytest.approx(objective(ref.W_free), rel=1e-3)
+    assert exact.worst_row_margin > -1e-9
+    assert ref.worst_row_margin > -1e-4
+    for blk, s in zip(blocks, S):
+        assert np.min(blk.A @ (exact.W_free.T @ s) - blk.b) > -1e-9
+
+
+def test_initial_policy_with_the_osqp_solver_option(paper_workspace, paper_config,
+                                                    paper_basis):
+    """``training: {qp_solver: osqp}`` is a documented, validated choice: it must train
+    the paper workspace's hardest region (waypoint 3, behind the wall) too."""
+    panels, basis = paper_basis
+    config = replace(paper_config, qp_solver='osqp')
+    wp = paper_workspace.waypoint(3)
+    policy, info = initial_policy(basis, panels, wp, config)
+    assert dense_check(policy, panels, wp, config).passed
