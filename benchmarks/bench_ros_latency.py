@@ -242,13 +242,17 @@ def main(argv=None):
     tmp = tempfile.mkdtemp(prefix='bench_ros_latency_')
     policy_dir = args.policy_dir
     if policy_dir is None:
+        import dataclasses
+
         from ahpf_nav_ros.core.pipeline import train_workspace
         from ahpf_nav_ros.core.workspace import Workspace
 
         policy_dir = os.path.join(tmp, 'policy')
         print(f'training the paper workspace (initial policies) into {policy_dir}',
               flush=True)
-        train_workspace(Workspace.from_yaml(PAPER_WORKSPACE), policy_dir, method='initial')
+        ws = Workspace.from_yaml(PAPER_WORKSPACE)
+        train_workspace(ws, policy_dir,
+                        config=dataclasses.replace(ws.training_config, method='initial'))
 
     domain = processes.default_domain_id()
     processes.configure_this_process(domain)

@@ -14,7 +14,9 @@ this script measures, per leg, the time and the cost ``int alpha r^2 + beta |u|^
 prints them next to the manifest's predicted transition cost, with the collision count.
 
 Legs are cut where the mission advances: when the odometry pose comes within the
-mission's ``goal_tolerance`` of the leg's goal. The manifest's costs run on to
+mission's ``goal_tolerance`` of the leg's goal. Samples at the start of a leg where the
+robot has not moved yet (the nodes still starting up, or the first command not yet
+arrived) are not counted: that waiting is not the policy's doing. The manifest's costs run on to
 ``r < 1e-3`` and add the exact tail ``(alpha + beta) r^2 / 2``; the same tail is added
 to each measured leg at its cut, so the two are comparable. The manifest's costs are
 unsaturated, so the default speed limit is high enough that the planner rarely
@@ -138,8 +140,12 @@ def measure_legs(odometry, goals, tolerance, alpha, beta):
         if len(hit) == 0:
             break
         end = k + int(hit[0])
-        seg = odometry[k:end + 1]
-        rs = r[:end - k + 1]
+        # Skip the samples before the robot first moves (keep the last one at rest).
+        moving = np.flatnonzero(np.hypot(odometry[k + 1:end + 1, 3],
+                                         odometry[k + 1:end + 1, 4]) > 0.0)
+        first = k + int(moving[0]) if len(moving) else end
+        seg = odometry[first:end + 1]
+        rs = r[first - k:end - k + 1]
         dt = np.diff(seg[:, 0])
         # Sample j holds the pose after the step (t_{j-1}, t_j] and the velocity applied
         # during it: trapezoid in r^2, the step's own velocity for |u|^2.

@@ -195,11 +195,15 @@ def trained_policy_dir(tmp_path_factory):
     module, so the result is memoised here to train only once per session.
     """
     if 'dir' not in _trained:
+        import dataclasses
+
         from ahpf_nav_ros.core.pipeline import train_workspace
         from ahpf_nav_ros.core.workspace import Workspace
 
+        ws = Workspace.from_yaml(PAPER_WORKSPACE)
+        config = dataclasses.replace(ws.training_config, method='initial')
         out = tmp_path_factory.mktemp('ros_policy')
-        train_workspace(Workspace.from_yaml(PAPER_WORKSPACE), str(out), method='initial')
+        train_workspace(ws, str(out), config=config, log=lambda message: None)
         _trained['dir'] = str(out)
     return _trained['dir']
 

@@ -165,6 +165,11 @@ class PlannerNode(Node):
         try:
             self._declare_parameters()
             self._policy = load_policy_set(self._policy_dir)
+            # The first field evaluation loads the compiled kernel (~0.3 s here): pay it
+            # at start-up rather than on the first command.
+            first = self._policy.waypoint_ids[0]
+            centre = np.asarray(self._policy.workspace.waypoint(first).center, dtype=float)
+            field_for_goal(self._policy, first, centre)(centre + 0.1)
         except BaseException:
             self.destroy_node()
             raise

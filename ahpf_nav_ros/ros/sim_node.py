@@ -15,8 +15,9 @@ Each step integrates the body twist exactly over the elapsed time (the SE(2)
 exponential: straight lines and circular arcs). If the step would leave the free space
 of ``workspace_file`` (inflated by its robot radius), checked at points no further apart
 than ``collision_check_step`` along the motion, the robot does not move: it stops, the
-collision is logged and counted. Further blocked steps while the command still pushes
-into the obstacle belong to the same collision and are not counted again.
+collision is logged and counted. Blocked steps within :data:`CONTACT_RADIUS` of the
+previous blocked one belong to the same collision and are not counted again (a robot
+pushing against a wall creeps up to it in ever smaller accepted steps between refusals).
 """
 
 import math
@@ -34,6 +35,9 @@ from ahpf_nav_ros.ros.parameters import declare, finite_triple, one_of, StartupE
 from ahpf_nav_ros.ros.runner import run_node
 
 ROBOT_MODELS = ('holonomic', 'unicycle')
+
+#: A refused step closer than this to the previous refused one is the same collision, m.
+CONTACT_RADIUS = 0.05
 
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
@@ -111,7 +115,7 @@ class SimNode(Node):
         self._cmd_time = None
         self._last_step = None
         self._collisions = 0
-        self._blocked = False
+        self._contact = None         # (2,) where the last step was refused
 
         self._odom_pub = self.create_publisher(Odometry, 'odom', 10)
         self._collision_pub = self.create_publisher(UInt32, '~/collisions', LATCHED_QOS)
@@ -199,11 +203,13 @@ class SimNode(Node):
             new_pose = integrate_body_twist(self._pose, *cmd, dt)
             if self._collision_free(cmd, dt):
                 self._pose = new_pose
-                self._blocked = False
             else:
                 applied = (0.0, 0.0, 0.0)
-                if not self._blocked:
-                    self._blocked = True
+                here = self._pose[:2].copy()
+                new_contact = self._contact is None or math.hypot(
+                    *(here - self._contact)) > CONTACT_RADIUS
+                self._contact = here
+                if new_contact:
                     self._collisions += 1
                     self._collision_pub.publish(UInt32(data=self._collisions))
                     self.get_logger().error(
