@@ -14,7 +14,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/config', glob('config/*.yaml') + glob('config/*.pgm')
-         + glob('config/*.png')),
+         + glob('config/*.png') + glob('config/*.xml')),
         ('share/' + PACKAGE + '/params', glob('params/*.yaml')),
     ],
     install_requires=['setuptools'],

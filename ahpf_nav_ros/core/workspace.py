@@ -143,11 +143,16 @@ def _polygon(value, key):
         raise WorkspaceError(key, f'a polygon needs at least 3 vertices, got {len(value)}')
     coords = [_pair(v, f'{key}[{i}]') for i, v in enumerate(value)]
     poly = Polygon(coords)
-    if poly.area <= 1e-12:
+    # Collinear or repeated vertices first; then validity, since a symmetric bowtie has
+    # zero signed area but is self-intersecting rather than degenerate.
+    centred = np.array(coords) - np.mean(coords, axis=0)
+    if np.linalg.matrix_rank(centred, tol=1e-9) < 2:
         raise WorkspaceError(key, 'polygon is degenerate (zero area)')
     if not poly.is_valid:
         raise WorkspaceError(key, f'polygon is invalid: {explain_validity(poly)} '
                              '(self-intersecting or repeated edges)')
+    if poly.area <= 1e-12:
+        raise WorkspaceError(key, 'polygon is degenerate (zero area)')
     return orient(poly, 1.0)
 
 
