@@ -829,7 +829,9 @@ def render_markdown(res, report_path=None):
     lines += ['Package versions: ' + ', '.join(f'{k} {v}' for k, v in ver.items()
                                                if v is not None) + '.']
     if res.get('git'):
-        lines.append(f'Source tree: git `{res["git"]}`.')
+        dirty = (' (`-dirty`: the working tree had uncommitted changes)'
+                 if res['git'].endswith('-dirty') else '')
+        lines.append(f'Source tree: git `{res["git"]}`{dirty}.')
     lines += [f'Policy directory manifest sha256 `{res["manifest_sha256"][:16]}…`, '
               f'training seed {res.get("training_seed")}, evaluation seed '
               f'{res["options"]["seed"]}.', '']
