@@ -32,8 +32,6 @@ class TrainingConfig:
         Constraint points per panel, including points near both panel ends.
     safety_margin : float
         Required inward speed ``n . u`` at constraint points, m/s.
-    constraint_goal_grid : int
-        Goals per axis over each region whose fields the QP makes safe (``p_G``).
     dense_factor : int
         Dense safety check: boundary points per constraint point.
     dense_goal_grid : int
@@ -90,9 +88,8 @@ class TrainingConfig:
     rbf_overlap: float = 0.6
     safety_points_per_panel: int = 8
     safety_margin: float = 0.1
-    constraint_goal_grid: int = 5
     dense_factor: int = 10
-    dense_goal_grid: int = 7
+    dense_goal_grid: int = 5
     qp_solver: str = 'nnls'
     cutting_plane_rounds: int = 8
     ridge: float = 1e-6
@@ -165,15 +162,17 @@ class TrainingConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise WorkspaceError(f'{key}.{name}', 'must be positive')
-        for name in ('rbf_overlap', 'damping', 'pgd_rho'):
-            if not 0 < getattr(self, name) < 1 + (name == 'damping'):
+        for name in ('rbf_overlap', 'pgd_rho'):
+            if not 0 < getattr(self, name) < 1:
                 raise WorkspaceError(f'{key}.{name}', 'must lie in (0, 1)')
+        if not 0 < self.damping <= 1:
+            raise WorkspaceError(f'{key}.damping', 'must lie in (0, 1]')
         if not 0 <= self.panel_end_trim < 1:
             raise WorkspaceError(f'{key}.panel_end_trim', 'must lie in [0, 1)')
         if self.ridge < 0:
             raise WorkspaceError(f'{key}.ridge', 'must be non-negative')
         minimum = {'rbf_grid': 1, 'safety_points_per_panel': 2, 'dense_factor': 1,
-                   'dense_goal_grid': 2, 'constraint_goal_grid': 1,
+                   'dense_goal_grid': 2,
                    'cutting_plane_rounds': 0, 'iterations': 0,
                    'boundary_starts': 4, 'pgd_steps_per_refresh': 1,
                    'pgd_projection_sweeps': 1, 'pgd_batch': 1}

@@ -66,13 +66,15 @@ def train_waypoint(workspace, wid, config, seed=0, log=_print):
     log(f'[waypoint {wid}] {len(basis)} basis functions, {len(panels)} panels')
     initial, init_info = initial_policy(basis, panels, waypoint, config,
                                         log=lambda m: log(f'[waypoint {wid}]{m}'))
+    constraints = init_info.pop('constraints')
     info = {'initial': init_info, 'basis_size': len(basis), 'method': config.method}
     final = initial
     if config.method != 'initial':
         from ahpf_nav_ros.core.optimise import optimise_policy
 
         final, opt_info = optimise_policy(workspace, initial, panels, waypoint, config,
-                                          seed=seed, log=lambda m: log(f'[waypoint {wid}] {m}'))
+                                          seed=seed, log=lambda m: log(f'[waypoint {wid}] {m}'),
+                                          constraints=constraints)
         info['optimiser'] = opt_info
     report = dense_check(final, panels, waypoint, config)
     if not report.passed:

@@ -181,22 +181,119 @@ def solve_safe(basis, features, goals, points, normals, margins, fit=None, ridge
             blk.B, blk.c, blk.weight = fit[j]
         blocks.append(blk)
     if len(goals) <= len(features):
-        kwargs = {'eps': 1e-4} if solver == 'osqp' else {}
+        # OSQP needs 20-40k ADMM iterations on the harder waypoints' blocks.
+        kwargs = {'eps': 1e-4, 'max_iter': 200000} if solver == 'osqp' else {}
         return solve_per_goal(blocks, s_goals, ridge=ridge, min_norm=fit is None,
                               warm_start=warm_start, solver=solver, **kwargs)
     return solve_policy_qp(blocks, ridge=ridge, min_norm=fit is None, warm_start=warm_start)
+
+
+def solve_with_cuts(basis, features, panels, waypoint, config, points, normals, margins,
+                    fit=None, warm_start=None, log=None, max_rounds=None):
+    """Solve a policy QP, then add cutting planes until the dense check passes.
+
+    The dense check (a finer goal grid, a boundary sample ``dense_factor`` times
+    denser) looks for inward speeds below half the margin. Points where it finds them
+    join the constraints, and the margin of a training goal whose neighbouring goals
+    fall short is raised by half the shortfall (the field between training goals is an
+    interpolation); then the QP is solved again, up to ``cutting_plane_rounds`` times.
+    If raised margins make the rows infeasible, the base margin is restored.
+
+    Parameters
+    ----------
+    basis : HarmonicBasis
+    features : RbfGoalFeatures
+    panels : Panels
+    waypoint : Waypoint
+    config : TrainingConfig
+    points, normals : ndarray, shape (R, 2)
+        Constraint points and inward normals to start from.
+    margins : ndarray, shape (M,)
+        Margin per training goal (the RBF centres), m/s.
+    fit : list of (B, c, weight), optional
+        Per-goal fit terms; None for the minimum-norm QP.
+    warm_start : ndarray, shape (F, K), optional
+    log : callable, optional
+    max_rounds : int, optional
+        Cutting-plane rounds (default ``config.cutting_plane_rounds``).
+
+    Returns
+    -------
+    W_free : ndarray, shape (F, K)
+    constraints : tuple
+        ``(points, normals, margins)`` finally imposed.
+    rounds : list of dict
+        Per round: sizes, solver time and status, dense worst margin.
+    """
+    goals = features.centers
+    margins = np.array(margins, dtype=float)
+    dense_count = config.safety_points_per_panel * config.dense_factor
+    dense_pts, dense_nrm = panels.sample(np.linspace(0.0, 1.0, dense_count))
+    dense_goals = region_goal_grid(waypoint, config.dense_goal_grid)
+    nearest = np.argmin(np.sum((dense_goals[:, None] - goals[None]) ** 2, axis=2), axis=1)
+    target = 0.5 * config.safety_margin
+    rounds = []
+    W = None
+    if max_rounds is None:
+        max_rounds = config.cutting_plane_rounds
+    for round_index in range(max_rounds + 1):
+        try:
+            result = solve_safe(basis, features, goals, points, normals, margins, fit=fit,
+                                ridge=config.ridge, warm_start=W if W is not None
+                                else warm_start, solver=config.qp_solver)
+        except RuntimeError:
+            if W is None or np.allclose(margins, config.safety_margin):
+                if W is None:
+                    raise RuntimeError(f'policy QP infeasible for waypoint '
+                                       f'{waypoint.id}') from None
+                break
+            margins[:] = config.safety_margin
+            continue
+        if result.status != 'solved' or not np.all(np.isfinite(result.W_free)):
+            if W is None:
+                raise RuntimeError(f'policy QP failed for waypoint {waypoint.id}: '
+                                   f'{result.status}')
+            break
+        W = result.W_free
+        policy = FatasPolicy.from_free_weights(basis, features, W)
+        dense = dense_margins(policy, dense_pts, dense_nrm, dense_goals)
+        worst = float(dense.min())
+        rounds.append({'round': round_index, 'goals': len(goals), 'points': len(points),
+                       'variables': result.n_variables, 'constraints': result.n_constraints,
+                       'setup_s': result.setup_time, 'solve_s': result.solve_time,
+                       'iterations': result.iterations, 'status': result.status,
+                       'dense_worst_margin': worst})
+        if log:
+            log(f'  QP {round_index}: {len(goals)} goals x {len(points)} points, '
+                f'{result.solve_time + result.setup_time:.2f} s, '
+                f'dense worst margin {worst:+.4f} m/s')
+        if worst > 0 or round_index == max_rounds:
+            break
+        # The worst short point of each panel only: neighbours on the same panel are
+        # nearly parallel rows and mostly slow the solver down.
+        low = dense.min(axis=0)
+        panel_of = np.arange(len(dense_pts)) // dense_count
+        bad_points = [idx[np.argmin(low[idx])] for idx in
+                      np.split(np.arange(len(dense_pts)), np.cumsum(np.bincount(panel_of))[:-1])
+                      if low[idx].min() < target]
+        points = np.concatenate([points, dense_pts[bad_points]])
+        normals = np.concatenate([normals, dense_nrm[bad_points]])
+        # Half the shortfall: the new points already recover part of it, and a margin
+        # raised too far makes the QP infeasible.
+        shortfall = 0.5 * np.maximum(target - dense.min(axis=1), 0.0)
+        for j in range(len(goals)):
+            mine = shortfall[nearest == j]
+            if len(mine):
+                margins[j] += mine.max()
+    return W, (points, normals, margins), rounds
 
 
 def initial_policy(basis, panels, waypoint, config, log=None):
     """The safe, convergent minimum-norm policy of eq. 13, with cutting planes.
 
     The QP is posed for the RBF centres as goals (``p_G``) and the sampled constraint
-    points, with margin ``safety_margin``. The dense check (a finer goal grid, a
-    boundary sample ``dense_factor`` times denser) then looks for inward speeds below
-    half the margin. Points where it finds them join the constraints, and the margin
-    of a centre whose neighbouring goals fall short is raised by the shortfall (the
-    field between centres is an interpolation); then the QP is solved again, up to
-    ``cutting_plane_rounds`` times.
+    points, with margin ``safety_margin``; :func:`solve_with_cuts` then adds what the
+    dense check finds.
 
     Parameters
     ----------
@@ -211,69 +308,18 @@ def initial_policy(basis, panels, waypoint, config, log=None):
     -------
     policy : FatasPolicy
     info : dict
-        QP sizes and times per round, and the final :class:`SafetyReport`.
+        QP sizes and times per round, the final :class:`SafetyReport` (as a dict) and
+        ``constraints``: the ``(points, normals, margins)`` arrays finally imposed.
     """
+    t0 = time.perf_counter()
     features = RbfGoalFeatures.for_region(waypoint, config.rbf_grid, config.rbf_overlap)
     points, normals = panels.sample(constraint_fractions(config.safety_points_per_panel))
-    goals = features.centers.copy()
-    margins = np.full(len(goals), config.safety_margin)
-    dense_count = config.safety_points_per_panel * config.dense_factor
-    dense_pts, dense_nrm = panels.sample(np.linspace(0.0, 1.0, dense_count))
-    dense_goals = region_goal_grid(waypoint, config.dense_goal_grid)
-    nearest = np.argmin(np.sum((dense_goals[:, None] - goals[None]) ** 2, axis=2), axis=1)
-    target = 0.5 * config.safety_margin
-    rounds = []
-    W = None
-    t0 = time.perf_counter()
-    for round_index in range(config.cutting_plane_rounds + 1):
-        try:
-            result = solve_safe(basis, features, goals, points, normals, margins,
-                                warm_start=W, solver=config.qp_solver)
-        except RuntimeError:
-            # Raised margins can make the rows infeasible: fall back to the base margin
-            # with the added points, and stop if even that fails.
-            if W is None or np.allclose(margins, config.safety_margin):
-                if W is None:
-                    raise RuntimeError(f'initial policy QP infeasible for waypoint '
-                                       f'{waypoint.id}') from None
-                break
-            margins[:] = config.safety_margin
-            continue
-        if result.status != 'solved' or not np.all(np.isfinite(result.W_free)):
-            if log:
-                log(f'  initial QP {round_index}: solver {result.status}; keeping round '
-                    f'{round_index - 1}')
-            if W is None:
-                raise RuntimeError(f'initial policy QP failed for waypoint {waypoint.id}: '
-                                   f'{result.status}')
-            break
-        W = result.W_free
-        policy = FatasPolicy.from_free_weights(basis, features, W)
-        dense = dense_margins(policy, dense_pts, dense_nrm, dense_goals)
-        worst = float(dense.min())
-        rounds.append({'round': round_index, 'goals': len(goals), 'points': len(points),
-                       'variables': result.n_variables, 'constraints': result.n_constraints,
-                       'setup_s': result.setup_time, 'solve_s': result.solve_time,
-                       'iterations': result.iterations, 'status': result.status,
-                       'dense_worst_margin': worst})
-        if log:
-            log(f'  initial QP {round_index}: {len(goals)} goals x {len(points)} points, '
-                f'{result.solve_time + result.setup_time:.2f} s, '
-                f'dense worst margin {worst:+.4f} m/s')
-        if worst > 0 or round_index == config.cutting_plane_rounds:
-            break
-        bad_points = np.flatnonzero((dense < target).any(axis=0))
-        points = np.concatenate([points, dense_pts[bad_points]])
-        normals = np.concatenate([normals, dense_nrm[bad_points]])
-        # Half the shortfall: the new points already recover part of it, and a margin
-        # raised too far makes the QP infeasible.
-        shortfall = 0.5 * np.maximum(target - dense.min(axis=1), 0.0)
-        for j in range(len(goals)):
-            mine = shortfall[nearest == j]
-            if len(mine):
-                margins[j] += mine.max()
+    margins = np.full(len(features.centers), config.safety_margin)
+    W, constraints, rounds = solve_with_cuts(basis, features, panels, waypoint, config,
+                                             points, normals, margins, log=log)
     policy = FatasPolicy.from_free_weights(basis, features, W)
     report = dense_check(policy, panels, waypoint, config)
     info = {'qp_rounds': rounds, 'time_s': time.perf_counter() - t0,
-            'margins': margins.tolist(), 'safety': report.to_dict()}
+            'margins': constraints[2].tolist(), 'safety': report.to_dict(),
+            'constraints': constraints}
     return policy, info

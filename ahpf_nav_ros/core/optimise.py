@@ -1,0 +1,430 @@
+"""Policy iteration (Alg. 1-3): evaluation by rollouts, improvement by a constrained fit.
+
+Evaluation rolls the current policy out from start points along the boundary and
+inside the free space to every training goal (the RBF centres, ``p_G``), samples the
+cost-to-go along the trajectories, interpolates it piecewise-linearly on a Delaunay
+triangulation (dropping triangles that are long or leave the free space, so the
+interpolation never bridges an obstacle) and takes ``grad V`` on a free-space grid.
+
+Improvement fits ``u`` to the target ``-grad V / (2 beta)`` (speed capped at
+``speed_cap sqrt(alpha/beta) r``) under the safety rows, either exactly (``'qp'``: one
+constrained least-squares problem per goal, eq. 20) or with the paper's projected
+gradient descent (``'pgd'``: eq. 21-27, ADADELTA global rate, cyclic projection,
+mini-batches of neighbouring boundary starts, ``k`` steps per refresh). Iterates are
+damped, ``W <- (1 - t) W + t W_new`` with ``t <= eta``: the inward speed at every
+dense-check (point, goal) pair is linear in ``W``, so the largest ``t`` that keeps every
+pair safe is computed exactly (:meth:`_Context.safe_step`) and no iterate can fail the
+dense check. The best evaluated policy is kept.
+
+``warm_start='eikonal'`` first fits the optimal field ``-grad V*/(2 beta)`` from fast
+marching, with no rollout at all, and starts policy iteration from there.
+
+Convergence: stop after ``iterations`` rounds, or earlier when the evaluated mean cost
+improved by less than 0.1 % over the best for two rounds in a row.
+"""
+
+import time
+
+import numpy as np
+
+from ahpf_nav_ros.core.optimum import optimal_cost_field
+from ahpf_nav_ros.core.policy import FatasPolicy
+from ahpf_nav_ros.core.rollout import rollout_policy
+from ahpf_nav_ros.core.safety import (constraint_fractions, dense_margins,
+                                      normalised_rows, region_goal_grid, solve_with_cuts)
+
+
+def boundary_starts(workspace, count, inset=0.05):
+    """Start points spread evenly along the free-space boundary, ``inset`` inside it.
+
+    Returns
+    -------
+    ndarray, shape (<= count, 2)
+        Ordered along the boundary (neighbours are adjacent rows), metres.
+    """
+    rings = [workspace.free_space.exterior] + list(workspace.free_space.interiors)
+    total = sum(r.length for r in rings)
+    pts = []
+    for ring in rings:
+        n = max(1, int(round(count * ring.length / total)))
+        for s in (np.arange(n) + 0.5) / n * ring.length:
+            a = np.array(ring.interpolate(s).coords[0])
+            b = np.array(ring.interpolate(min(s + 1e-3, ring.length)).coords[0])
+            t = (b - a) / max(np.linalg.norm(b - a), 1e-12)
+            pts.append(a + inset * np.array([-t[1], t[0]]))
+    pts = np.array(pts)
+    return pts[workspace.contains(pts)]
+
+
+def design_matrix(basis, points, goal):
+    """Fit design ``B`` with ``u = -(p - g) + B y``, shape (2 N, K)."""
+    grad = basis.gradient(points)
+    r2 = np.sum((points - goal) ** 2, axis=1)
+    return (-r2[:, None, None] * grad).transpose(0, 2, 1).reshape(-1, grad.shape[1])
+
+
+def cap_speed(target, points, goal, alpha, beta, cap):
+    """Scale target velocities down to at most ``cap sqrt(alpha/beta) r``, (N, 2)."""
+    limit = cap * np.sqrt(alpha / beta) * np.linalg.norm(points - goal, axis=1)
+    speed = np.linalg.norm(target, axis=1)
+    scale = np.minimum(1.0, limit / np.maximum(speed, 1e-12))
+    return target * scale[:, None]
+
+
+class FreeGrid:
+    """A regular grid over the free space with the neighbour links that stay inside it.
+
+    Parameters
+    ----------
+    workspace : Workspace
+    spacing : float
+        Cell size, metres.
+    clearance : float
+        Cells whose centre is closer than this to the boundary are left out, metres.
+    """
+
+    def __init__(self, workspace, spacing, clearance=0.03):
+        import shapely
+
+        x0, y0, x1, y1 = workspace.bounds
+        self.spacing = spacing
+        self.origin = np.array([x0, y0])
+        self.shape = (int(np.ceil((y1 - y0) / spacing)), int(np.ceil((x1 - x0) / spacing)))
+        iy, ix = np.mgrid[0:self.shape[0], 0:self.shape[1]]
+        centres = self.origin + (np.stack([ix, iy], axis=-1) + 0.5) * spacing
+        inner = workspace.free_space.buffer(-clearance)
+        self.free = shapely.contains_xy(inner, centres[..., 0], centres[..., 1])
+        self.centres = centres
+        # A link between neighbouring cells is usable only if the segment joining their
+        # centres stays in the free space, so differences never bridge a thin wall.
+        self.link_x = np.zeros(self.shape, dtype=bool)
+        self.link_y = np.zeros(self.shape, dtype=bool)
+        for link, shift in ((self.link_x, (0, 1)), (self.link_y, (1, 0))):
+            a = centres[:self.shape[0] - shift[0], :self.shape[1] - shift[1]]
+            b = centres[shift[0]:, shift[1]:]
+            both = self.free[:self.shape[0] - shift[0], :self.shape[1] - shift[1]] & \
+                self.free[shift[0]:, shift[1]:]
+            lines = shapely.linestrings(np.stack([a[both], b[both]], axis=1))
+            ok = np.zeros(both.shape, dtype=bool)
+            ok[both] = shapely.contains(workspace.free_space, lines)
+            link[:ok.shape[0], :ok.shape[1]] = ok
+
+    @property
+    def points(self):
+        """Centres of the free cells, shape (N, 2), row-major order."""
+        return self.centres[self.free]
+
+    def gradient(self, samples, values):
+        """``grad V`` on the free cells from scattered samples of ``V``.
+
+        Samples are averaged per cell; the gradient takes central differences over
+        usable links (one-sided where only one side has data).
+
+        Parameters
+        ----------
+        samples : ndarray, shape (S, 2)
+        values : ndarray, shape (S,)
+
+        Returns
+        -------
+        grad : ndarray, shape (N, 2)
+            At :attr:`points`.
+        valid : ndarray of bool, shape (N,)
+        """
+        ny, nx = self.shape
+        ij = np.floor((samples - self.origin) / self.spacing).astype(np.int64)
+        inside = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
+        flat = ij[inside, 1] * nx + ij[inside, 0]
+        count = np.bincount(flat, minlength=nx * ny).reshape(ny, nx)
+        total = np.bincount(flat, weights=values[inside], minlength=nx * ny).reshape(ny, nx)
+        has = (count > 0) & self.free
+        V = np.where(has, total / np.maximum(count, 1), 0.0)
+        grads = []
+        for axis, link in ((1, self.link_x), (0, self.link_y)):
+            fwd = np.zeros_like(V)
+            ok_f = np.zeros_like(has)
+            bwd = np.zeros_like(V)
+            ok_b = np.zeros_like(has)
+            sl_a = [slice(None), slice(None)]
+            sl_b = [slice(None), slice(None)]
+            sl_a[axis] = slice(0, -1)
+            sl_b[axis] = slice(1, None)
+            sl_a, sl_b = tuple(sl_a), tuple(sl_b)
+            usable = link[sl_a] & has[sl_a] & has[sl_b]
+            diff = (V[sl_b] - V[sl_a]) / self.spacing
+            fwd[sl_a] = np.where(usable, diff, 0.0)
+            ok_f[sl_a] = usable
+            bwd[sl_b] = np.where(usable, diff, 0.0)
+            ok_b[sl_b] = usable
+            n = ok_f.astype(float) + ok_b.astype(float)
+            grads.append((np.where(n > 0, (fwd + bwd) / np.maximum(n, 1), 0.0), n > 0))
+        grad = np.stack([grads[0][0], grads[1][0]], axis=-1)
+        valid = has & grads[0][1] & grads[1][1]
+        return grad[self.free], valid[self.free]
+
+
+class _Context:
+    """What every improvement step of one waypoint shares."""
+
+    def __init__(self, workspace, initial, panels, waypoint, config, seed):
+        self.ws = workspace
+        self.cfg = config
+        self.basis = initial.basis
+        self.features = initial.features
+        self.goals = initial.features.centers.copy()
+        self.s_goals = self.features(self.goals)
+        self.panels = panels
+        self.waypoint = waypoint
+        rng = np.random.default_rng(seed)
+        self.starts_boundary = boundary_starts(workspace, config.boundary_starts)
+        self.free_grid = FreeGrid(workspace, config.grid_spacing)
+        inner = self.free_grid.points
+        pick = rng.choice(len(inner), size=min(len(inner), config.boundary_starts // 2),
+                          replace=False)
+        self.starts_inner = inner[pick]
+        self.grid = inner
+        self.points, self.normals = panels.sample(
+            constraint_fractions(config.safety_points_per_panel))
+        self.margins = None
+        self.designs = [design_matrix(self.basis, self.grid, g) for g in self.goals]
+        self.base = [-(self.grid - g) for g in self.goals]
+        self.rng = rng
+        count = config.safety_points_per_panel * config.dense_factor
+        self.dense_pts, self.dense_nrm = panels.sample(np.linspace(0.0, 1.0, count))
+        self.dense_goals = region_goal_grid(waypoint, config.dense_goal_grid)
+
+    def dense(self, W):
+        """Dense-check inward speeds of the policy with weights ``W``, shape (G, R)."""
+        policy = FatasPolicy.from_free_weights(self.basis, self.features, W)
+        return dense_margins(policy, self.dense_pts, self.dense_nrm, self.dense_goals)
+
+    def safe_step(self, W_cur, W_new, eta):
+        """Largest step ``<= eta`` from ``W_cur`` toward ``W_new`` that stays safe.
+
+        The inward speed at every dense (point, goal) pair is linear in ``W``, so along
+        ``W_cur + t (W_new - W_cur)`` it is a line in ``t``: the step that keeps every
+        pair above ``floor`` (half the current worst margin, at most half the target
+        margin) is exact, not a guess.
+
+        Returns
+        -------
+        W : ndarray
+        t : float
+            The step taken, in [0, eta].
+        """
+        m_cur = self.dense(W_cur)
+        m_new = self.dense(W_new)
+        floor = 0.5 * min(float(m_cur.min()), self.cfg.safety_margin)
+        short = m_new < floor
+        t = eta
+        if short.any():
+            t = min(eta, float(np.min((m_cur[short] - floor)
+                                      / (m_cur[short] - m_new[short]))))
+        t = max(t, 0.0)
+        return (1 - t) * W_cur + t * W_new, t
+
+    def evaluate(self, policy, starts=None, record=True):
+        """Roll out to every training goal; return (mean cost, per-goal samples)."""
+        starts = np.concatenate([self.starts_boundary, self.starts_inner]) \
+            if starts is None else starts
+        all_s = np.repeat(starts, len(self.goals), axis=0)
+        all_g = np.tile(self.goals, (len(starts), 1))
+        res = rollout_policy(policy, self.ws, all_s, all_g, self.cfg, record=record)
+        ok = res.converged
+        mean = float(np.mean(res.cost[ok])) if ok.any() else np.inf
+        if not ok.all():
+            mean = np.inf if not ok.any() else mean * (1 + (~ok).mean())
+        return mean, res, all_g
+
+    def fit(self, targets, weights_valid, warm):
+        """Constrained least squares of the field to per-goal grid targets."""
+        fit = []
+        for j in range(len(self.goals)):
+            valid = np.repeat(weights_valid[j], 2)
+            B = self.designs[j][valid]
+            c = (targets[j] - self.base[j]).ravel()[valid]
+            fit.append((B, c, 1.0 / max(valid.sum(), 1)))
+        W, constraints, _ = solve_with_cuts(self.basis, self.features, self.panels,
+                                            self.waypoint, self.cfg, self.points,
+                                            self.normals, self.margins, fit=fit,
+                                            warm_start=warm, max_rounds=1)
+        # Keep the cuts: later fits start from the rows this one needed.
+        self.points, self.normals, self.margins = constraints
+        return W
+
+    def targets_from_rollouts(self, res, goals_per_traj):
+        """Per training goal: capped target velocities on the grid and validity."""
+        targets, valid = [], []
+        for j, g in enumerate(self.goals):
+            mine = np.flatnonzero(np.all(goals_per_traj == g, axis=1) & res.converged)
+            pts = np.concatenate([res.paths[i] for i in mine] + [g[None]])
+            val = np.concatenate([res.cost_to_go[i] for i in mine] + [[0.0]])
+            grad, ok = self.free_grid.gradient(pts, val)
+            target = cap_speed(-grad / (2 * self.ws.beta), self.grid, g, self.ws.alpha,
+                               self.ws.beta, self.cfg.speed_cap)
+            targets.append(target)
+            valid.append(ok)
+        return targets, valid
+
+    def targets_from_optimum(self):
+        """Per training goal: the capped optimal field ``-grad V*/(2 beta)`` on the grid."""
+        targets, valid = [], []
+        for g in self.goals:
+            field = optimal_cost_field(self.ws.free_space, g, self.ws.alpha, self.ws.beta,
+                                       resolution=self.cfg.vstar_resolution)
+            target = field.optimal_velocity(self.grid)
+            ok = np.all(np.isfinite(target), axis=1)
+            target = np.where(ok[:, None], target, 0.0)
+            targets.append(cap_speed(target, self.grid, g, self.ws.alpha, self.ws.beta,
+                                     self.cfg.speed_cap))
+            valid.append(ok)
+        return targets, valid
+
+
+def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=print,
+                    constraints=None):
+    """Optimise one waypoint's policy by policy iteration.
+
+    Parameters
+    ----------
+    workspace : Workspace
+    initial : FatasPolicy
+        The safe initial policy.
+    panels : Panels
+    waypoint : Waypoint
+    config : TrainingConfig
+    seed : int
+    log : callable
+    constraints : tuple, optional
+        ``(points, normals, margins)`` the initial policy was solved with (after its
+        cutting planes); the improvement steps keep them.
+
+    Returns
+    -------
+    policy : FatasPolicy
+        The best evaluated policy (every iterate is safe on the dense check).
+    info : dict
+        ``history`` (per iteration: mean cost, step taken, time), timings, method.
+    """
+    t0 = time.perf_counter()
+    ctx = _Context(workspace, initial, panels, waypoint, config, seed)
+    ctx.margins = np.full(len(ctx.goals), config.safety_margin)
+    if constraints is not None:
+        ctx.points, ctx.normals, ctx.margins = (np.asarray(c) for c in constraints)
+    history = []
+    best_cost, res, goals_per = ctx.evaluate(initial)
+    best = initial
+    history.append({'iteration': 0, 'label': 'initial', 'mean_cost': best_cost,
+                    'step': 0.0, 'time_s': time.perf_counter() - t0})
+    log(f'iteration 0 (initial): mean cost {best_cost:.3f}')
+    current = initial
+    if config.warm_start == 'eikonal':
+        targets, valid = ctx.targets_from_optimum()
+        W_fit = ctx.fit(targets, valid, current.W_free)
+        W, step = ctx.safe_step(current.W_free, W_fit, 1.0)
+        candidate = FatasPolicy.from_free_weights(ctx.basis, ctx.features, W)
+        cost, res_c, goals_c = ctx.evaluate(candidate)
+        history.append({'iteration': 0, 'label': 'eikonal fit', 'mean_cost': cost,
+                        'step': step, 'time_s': time.perf_counter() - t0})
+        log(f'iteration 0 (eikonal fit, step {step:.2f}): mean cost {cost:.3f}')
+        if cost < best_cost:
+            best, best_cost, res, goals_per = candidate, cost, res_c, goals_c
+            current = candidate
+    stale = 0
+    for it in range(1, config.iterations + 1):
+        targets, valid = ctx.targets_from_rollouts(res, goals_per)
+        if config.method == 'pgd':
+            W_new = _pgd_steps(ctx, current.W_free, targets, valid)
+        else:
+            W_new = ctx.fit(targets, valid, current.W_free)
+        W, step = ctx.safe_step(current.W_free, W_new, config.damping)
+        candidate = FatasPolicy.from_free_weights(ctx.basis, ctx.features, W)
+        cost, res_c, goals_c = ctx.evaluate(candidate)
+        history.append({'iteration': it, 'label': config.method, 'mean_cost': cost,
+                        'step': step, 'time_s': time.perf_counter() - t0})
+        log(f'iteration {it} ({config.method}, step {step:.2f}): mean cost {cost:.3f}')
+        current, res, goals_per = candidate, res_c, goals_c
+        if cost < best_cost * (1 - 1e-3):
+            best, best_cost, stale = candidate, cost, 0
+        else:
+            stale += 1
+        if stale >= 2:
+            break
+    info = {'history': history, 'best_mean_cost': best_cost,
+            'initial_mean_cost': history[0]['mean_cost'], 'method': config.method,
+            'warm_start': config.warm_start, 'time_s': time.perf_counter() - t0}
+    return best, info
+
+
+# ---------------------------------------------------------------------------- PGD
+
+def _pgd_steps(ctx, W0, targets, valid):
+    """The paper's PGD (Alg. 2-3): ``k`` ADADELTA steps on eq. 25, each projected.
+
+    Mini-batch: the gradient uses the grid points nearest to a window of neighbouring
+    boundary starts (the paper's mini-batches of neighbouring boundary points).
+    """
+    cfg = ctx.cfg
+    n_f, n_k = W0.shape
+    W = W0.copy()
+    # Mini-batch of grid points near a window of consecutive boundary starts.
+    nb = len(ctx.starts_boundary)
+    first = int(ctx.rng.integers(nb))
+    window = ctx.starts_boundary[(first + np.arange(min(cfg.pgd_batch, nb))) % nb]
+    dist = np.min(np.linalg.norm(ctx.grid[:, None] - window[None], axis=2), axis=1)
+    batch = dist <= np.quantile(dist, 0.5)
+    rows = _projection_rows(ctx)
+    acc_g = np.zeros_like(W)
+    acc_dx = np.zeros_like(W)
+    rho, eps = cfg.pgd_rho, cfg.pgd_eps
+    for _ in range(cfg.pgd_steps_per_refresh):
+        grad = np.zeros_like(W)
+        for j in range(len(ctx.goals)):
+            ok = valid[j] & batch
+            if not ok.any():
+                continue
+            keep = np.repeat(ok, 2)
+            B = ctx.designs[j][keep]
+            y = W.T @ ctx.s_goals[j]
+            resid = B @ y - (targets[j] - ctx.base[j]).ravel()[keep]
+            # d/dW ||B W^T s - c||^2 / n = 2 s (B^T r)^T / n  (eq. 23, mean of eq. 25)
+            grad += 2.0 * np.outer(ctx.s_goals[j], B.T @ resid) / ok.sum()
+        grad /= len(ctx.goals)
+        grad += 2.0 * cfg.ridge * W
+        # Alg. 2, with one global rate from all parameters' statistics.
+        acc_g = rho * acc_g + (1 - rho) * np.mean(grad ** 2)
+        step = -np.sqrt(np.mean(acc_dx) + eps) / np.sqrt(acc_g + eps) * grad
+        acc_dx = rho * acc_dx + (1 - rho) * np.mean(step ** 2)
+        W = _cyclic_projection(W + step, rows, cfg.pgd_projection_sweeps)
+    return W
+
+
+def _projection_rows(ctx):
+    """Safety half-spaces in ``vec(W)``: ``(s_j (x) a_i) . vec(W) >= b_i``."""
+    normals, offsets = [], []
+    for j, g in enumerate(ctx.goals):
+        A, b = normalised_rows(ctx.basis, ctx.points, ctx.normals, g, ctx.margins[j])
+        normals.append(np.einsum('f,rk->rfk', ctx.s_goals[j], A).reshape(len(b), -1))
+        offsets.append(b)
+    return np.concatenate(normals), np.concatenate(offsets)
+
+
+def _cyclic_projection(W, rows, sweeps):
+    """Eq. 26-27: project onto each violated half-space in turn, for a few sweeps.
+
+    This returns a feasible point of the intersection (if the sweeps suffice) but, as
+    DESIGN.md notes, not the orthogonal projection (Dykstra's method would be).
+    """
+    normals, offsets = rows
+    norms2 = np.sum(normals * normals, axis=1)
+    x = W.ravel().copy()
+    for _ in range(sweeps):
+        slack = normals @ x - offsets
+        bad = np.flatnonzero(slack < 0)
+        if not len(bad):
+            break
+        for i in bad[np.argsort(slack[bad])]:
+            s = normals[i] @ x - offsets[i]
+            if s < 0:
+                x -= s / norms2[i] * normals[i]
+    return x.reshape(W.shape)
