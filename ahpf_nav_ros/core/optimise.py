@@ -203,8 +203,8 @@ class _Context:
 
         The inward speed at every dense (point, goal) pair is linear in ``W``, so along
         ``W_cur + t (W_new - W_cur)`` it is a line in ``t``: the step that keeps every
-        pair above ``floor`` (half the current worst margin, at most half the target
-        margin) is exact, not a guess.
+        pair above ``floor`` (a quarter of the target margin, or the current worst if
+        that is lower, so the worst never decreases below it) is exact, not a guess.
 
         Returns
         -------
@@ -214,7 +214,7 @@ class _Context:
         """
         m_cur = self.dense(W_cur)
         m_new = self.dense(W_new)
-        floor = 0.5 * min(float(m_cur.min()), self.cfg.safety_margin)
+        floor = min(float(m_cur.min()), 0.25 * self.cfg.safety_margin)
         short = m_new < floor
         t = eta
         if short.any():

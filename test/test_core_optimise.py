@@ -1,0 +1,99 @@
+"""Policy iteration: it lowers the cost, stays safe, is deterministic, and PGD runs."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ahpf_nav_ros.core.optimise import FreeGrid, _cyclic_projection, optimise_policy
+from ahpf_nav_ros.core.rollout import rollout_policy
+from ahpf_nav_ros.core.safety import dense_check
+
+# Small but real: few starts, two rounds, on waypoint 4 (the cheapest to optimise).
+SMALL = dict(iterations=2, boundary_starts=16, grid_spacing=0.15)
+
+
+@pytest.fixture(scope='module')
+def optimised(paper_workspace, paper_config, paper_basis, paper_initial):
+    panels, _ = paper_basis
+    config = replace(paper_config, **SMALL)
+    wp = paper_workspace.waypoint(4)
+    initial, info = paper_initial[4]
+    policy, opt = optimise_policy(paper_workspace, initial, panels, wp, config, seed=3,
+                                  log=lambda m: None, constraints=info['constraints'])
+    return initial, policy, opt, config
+
+
+def test_policy_iteration_lowers_the_evaluated_cost(optimised):
+    _, _, opt, _ = optimised
+    costs = [h['mean_cost'] for h in opt['history']]
+    assert opt['best_mean_cost'] == min(costs)
+    assert opt['best_mean_cost'] < 0.9 * opt['initial_mean_cost']
+
+
+def test_optimised_policy_is_safe_and_converges(optimised, paper_workspace, paper_basis):
+    _, policy, _, config = optimised
+    panels, _ = paper_basis
+    wp = paper_workspace.waypoint(4)
+    assert dense_check(policy, panels, wp, config).passed
+    rng = np.random.default_rng(7)
+    pts = rng.uniform(0, 5, (1200, 2))
+    pts = pts[paper_workspace.contains(pts)][:400]
+    goals = rng.uniform(wp.lower, wp.upper, (len(pts), 2))
+    res = rollout_policy(policy, paper_workspace, pts, goals, config)
+    assert res.counts() == {'converged': len(pts), 'left_workspace': 0, 'timed_out': 0}
+
+
+def test_optimised_transitions_cost_less(optimised, paper_workspace):
+    initial, policy, _, config = optimised
+    starts = np.array([wp.center for wp in paper_workspace.waypoints if wp.id != 4])
+    goal = paper_workspace.waypoint(4).center
+    before = rollout_policy(initial, paper_workspace, starts, goal, config).cost
+    after = rollout_policy(policy, paper_workspace, starts, goal, config).cost
+    assert np.all(np.isfinite(after))
+    assert after.sum() < before.sum()
+
+
+def test_same_seed_same_policy(optimised, paper_workspace, paper_basis, paper_initial):
+    _, policy, _, config = optimised
+    panels, _ = paper_basis
+    initial, info = paper_initial[4]
+    again, _ = optimise_policy(paper_workspace, initial, panels,
+                               paper_workspace.waypoint(4), config, seed=3,
+                               log=lambda m: None, constraints=info['constraints'])
+    np.testing.assert_array_equal(again.W, policy.W)
+
+
+def test_pgd_step_runs_and_stays_safe(paper_workspace, paper_config, paper_basis,
+                                      paper_initial):
+    panels, _ = paper_basis
+    config = replace(paper_config, method='pgd', warm_start='min_norm', iterations=1,
+                     boundary_starts=12, grid_spacing=0.2)
+    wp = paper_workspace.waypoint(1)
+    initial, info = paper_initial[1]
+    policy, opt = optimise_policy(paper_workspace, initial, panels, wp, config, seed=0,
+                                  log=lambda m: None, constraints=info['constraints'])
+    assert [h['label'] for h in opt['history']] == ['initial', 'pgd']
+    assert dense_check(policy, panels, wp, config).passed
+    assert opt['history'][1]['mean_cost'] <= 1.05 * opt['history'][0]['mean_cost']
+
+
+def test_cyclic_projection_reaches_the_half_spaces():
+    rng = np.random.default_rng(0)
+    normals = rng.normal(size=(30, 6))
+    offsets = rng.normal(size=30) - 3.0          # the origin is strictly feasible
+    x = _cyclic_projection(rng.normal(size=(2, 3)) * 10, (normals, offsets), 200)
+    assert np.min(normals @ x.ravel() - offsets) > -1e-9
+
+
+def test_free_grid_gradient_of_a_linear_field_and_no_bridging(paper_workspace):
+    grid = FreeGrid(paper_workspace, 0.1)
+    pts = grid.points
+    grad, valid = grid.gradient(pts, 2.0 * pts[:, 0] - pts[:, 1])
+    assert valid.mean() > 0.8
+    np.testing.assert_allclose(grad[valid], np.tile([2.0, -1.0], (valid.sum(), 1)),
+                               atol=1e-9)
+    # No link crosses the 0.3 m wall: cells just below and above it are not joined.
+    below = np.argmin(np.linalg.norm(grid.centres - [1.0, 2.3], axis=2))
+    iy, ix = np.unravel_index(below, grid.shape)
+    assert not grid.link_y[iy:iy + 4, ix].any()
