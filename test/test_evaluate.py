@@ -438,3 +438,26 @@ def test_cycle_table_beyond_six_waypoints_lists_atsp_and_file_order():
     stats = tables.ratio_stats(ids, final, initial)
     assert stats['failed'] == 1 and stats['n'] == n * (n - 1) - 1
     assert stats['worst'] < 1.0
+
+
+def test_optimiser_history_gives_training_curves(paper_policy_dir, tmp_path):
+    """A manifest with ``stats.optimiser.history`` (as method 'qp' writes it) is plotted."""
+    copy = tmp_path / 'pol'
+    shutil.copytree(paper_policy_dir[0], copy)
+    manifest = json.loads((copy / 'manifest.json').read_text())
+    for k, entry in enumerate(manifest['waypoints']):
+        entry['stats']['optimiser'] = {'time_s': 1.5, 'history': [
+            {'iteration': 0, 'label': 'initial', 'mean_cost': 10.0 + k},
+            {'iteration': 0, 'label': 'eikonal fit', 'mean_cost': 8.0 + k},
+            {'iteration': 1, 'label': 'qp', 'mean_cost': 7.5 + k}]}
+    (copy / 'manifest.json').write_text(json.dumps(manifest))
+    code, out, err = run_main([copy, '--no-rrt', '--plots', tmp_path / 'fig', '--report',
+                               tmp_path / 'r.md', '--vstar-resolution', '0.05',
+                               '--vstar-shifts', '1'])
+    assert code == 0, err
+    assert 'waypoint 2: initial 11.000, eikonal fit 9.000, 1 8.500' in out
+    with open(tmp_path / 'fig' / 'training_curves.png', 'rb') as stream:
+        assert stream.read(8) == PNG_MAGIC
+    text = (tmp_path / 'r.md').read_text()
+    assert '(../pol' not in text and '](fig/training_curves.png)' in text
+    assert '| 1 | 10.000 | 8.000 | 7.500 |' in text

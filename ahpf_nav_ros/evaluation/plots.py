@@ -282,11 +282,16 @@ def training_figure(evaluation, path):
     if not history:
         return None
     plt = _pyplot()
+    labels = evaluation.results['optimiser'].get('labels', {})
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    longest = []
     for wid, costs in history.items():
         ax.plot(range(len(costs)), costs, marker='o', ms=3, label=f'waypoint {wid}')
-    ax.set_xlabel('iteration')
-    ax.set_ylabel('evaluated cost (optimiser history)')
+        names = labels.get(wid) or [str(k) for k in range(len(costs))]
+        longest = names if len(names) > len(longest) else longest
+    ax.set_xticks(range(len(longest)), longest, rotation=30, ha='right', fontsize=8)
+    ax.set_xlabel('evaluation (iteration)')
+    ax.set_ylabel('mean evaluated cost')
     ax.set_yscale('log')
     ax.grid(True, which='both', alpha=0.3)
     ax.legend(fontsize=9)

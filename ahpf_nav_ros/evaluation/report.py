@@ -378,6 +378,19 @@ def _history_costs(history):
     return out
 
 
+def _history_labels(history):
+    """Short labels of the evaluations in an optimiser history (``initial``, ``1``, ...)."""
+    out = []
+    for k, item in enumerate(history):
+        if isinstance(item, dict) and item.get('iteration') == 0 and item.get('label'):
+            out.append(str(item['label']))
+        elif isinstance(item, dict) and 'iteration' in item:
+            out.append(str(item['iteration']))
+        else:
+            out.append(str(k))
+    return out
+
+
 def _velocity_timing(policy_set, calls=2000):
     """Median time of one single-point ``PolicySet.velocity`` call, microseconds."""
     wp = policy_set.workspace.waypoints[0]
@@ -498,7 +511,7 @@ def evaluate_directory(directory, *, rrt=True, rrt_trials=RRT_TRIALS,
 
     entries = manifest['waypoints']
     safety = []
-    history = {}
+    history, labels = {}, {}
     per_waypoint = []
     for entry in entries:
         stats = entry.get('stats') or {}
@@ -510,6 +523,7 @@ def evaluate_directory(directory, *, rrt=True, rrt_trials=RRT_TRIALS,
         costs = _history_costs(opt.get('history')) if opt else None
         if costs is not None:
             history[entry['id']] = costs
+            labels[entry['id']] = _history_labels(opt['history'])
         per_waypoint.append({
             'id': entry['id'], 'time_s': stats.get('time_s'),
             'initial_qp_s': (stats.get('initial') or {}).get('time_s'),
@@ -537,7 +551,7 @@ def evaluate_directory(directory, *, rrt=True, rrt_trials=RRT_TRIALS,
         'safety': {'passed': bool(manifest.get('safety_passed')), 'waypoints': safety},
         'training': {'train_s': timings.get('train_s'), 'jobs': timings.get('jobs'),
                      'per_waypoint': per_waypoint},
-        'optimiser': {'history': history,
+        'optimiser': {'history': history, 'labels': labels,
                       'note': None if history else
                       'the manifest holds no optimiser history (method '
                       f'{manifest.get("method")!r})'},
@@ -793,11 +807,14 @@ def render_markdown(res, report_path=None):
                         'basis size', 'final == initial'], rows), '']
     hist = res['optimiser']['history']
     if hist:
-        lines += ['Optimiser cost per iteration (from the manifest):', '']
+        lines += ['Optimiser: mean evaluated cost over the waypoint\'s training starts and '
+                  'goals, per evaluation (from the manifest; the best evaluated policy is '
+                  'kept):', '']
         width = max(len(v) for v in hist.values())
+        longest = max(res['optimiser']['labels'].values(), key=len)
         rows = [[str(w)] + [tables.fnum(c, 3) for c in v] + [''] * (width - len(v))
                 for w, v in hist.items()]
-        lines += [md_table(['waypoint'] + [f'it {k}' for k in range(width)], rows), '']
+        lines += [md_table(['waypoint'] + longest, rows), '']
     else:
         lines += [f'Training curves: {res["optimiser"]["note"]}.', '']
     for fig in figures:

@@ -581,9 +581,11 @@ def results_text(res):
                     f'{p["id"]}: {fnum(p["time_s"], 1)} s' for p in tr['per_waypoint'])]
     hist = res['optimiser']['history']
     if hist:
+        labels = res['optimiser'].get('labels', {})
         for wid, values in hist.items():
-            out.append(f'optimiser cost per iteration, waypoint {wid}: '
-                       + ' '.join(fnum(v, 3) for v in values))
+            names = labels.get(wid) or [str(k) for k in range(len(values))]
+            out.append(f'optimiser mean cost per evaluation, waypoint {wid}: ' + ', '.join(
+                f'{name} {fnum(v, 3)}' for name, v in zip(names, values)))
     else:
         out.append(f'training curves: {res["optimiser"]["note"]}')
     tm = res['timings']
