@@ -550,7 +550,12 @@ def evaluate_directory(directory, *, rrt=True, rrt_trials=RRT_TRIALS,
         'sets': sets,
         'safety': {'passed': bool(manifest.get('safety_passed')), 'waypoints': safety},
         'training': {'train_s': timings.get('train_s'), 'jobs': timings.get('jobs'),
-                     'per_waypoint': per_waypoint},
+                     'per_waypoint': per_waypoint,
+                     'per_waypoint_sum_s': float(sum(p['time_s'] or 0.0
+                                                     for p in per_waypoint)),
+                     # waypoints the last train_policies run found up to date
+                     'reused': [w for w in ids
+                                if str(w) not in (timings.get('per_waypoint_s') or {})]},
         'optimiser': {'history': history, 'labels': labels,
                       'note': None if history else
                       'the manifest holds no optimiser history (method '
@@ -735,9 +740,7 @@ def _summary_lines(res):
     else:
         lines.append('- Dense safety check: FAILED for at least one waypoint.')
     tr = res['training']
-    if tr.get('train_s') is not None:
-        lines.append(f'- Training: {tr["train_s"]:.1f} s wall-clock for '
-                     f'{len(tr["per_waypoint"])} waypoints with {tr["jobs"]} job(s).')
+    lines.append('- Training: ' + tables.training_text(tr) + '.')
     return lines
 
 
@@ -822,8 +825,7 @@ def render_markdown(res, report_path=None):
             lines += [f'![{fig["caption"]}]({fig["link"]})', '', f'*{fig["caption"]}*', '']
     tm = res['timings']
     tr = res['training']
-    rows = [['training, wall-clock (manifest)', tables.fnum(tr.get('train_s'), 1) + ' s'
-             + (f' ({tr["jobs"]} jobs)' if tr.get('jobs') else '')],
+    rows = [['training (manifest)', tables.training_text(tr)],
             ['V* (all transitions, both goal sets)', f'{tm["v_star_s"]:.1f} s'],
             ['disturbed-goal rollouts (initial + final)', f'{tm["disturbed_rollouts_s"]:.1f} s'],
             ['one field evaluation, `PolicySet.velocity`, one point',

@@ -466,6 +466,21 @@ def cycle_rows(result_set):
     return headers, rows
 
 
+def training_text(training):
+    """One line on the training time: per-waypoint sum, and the last run's wall-clock."""
+    n = len(training['per_waypoint'])
+    text = f'{fnum(training.get("per_waypoint_sum_s"), 1)} s summed over the {n} waypoints'
+    reused = training.get('reused') or []
+    if len(reused) == n:
+        text += ' (the last train_policies run reused every waypoint)'
+    elif training.get('train_s') is not None:
+        text += (f', {fnum(training["train_s"], 1)} s wall-clock with '
+                 f'{training.get("jobs")} job(s)')
+        if reused:
+            text += f' (waypoints {reused} reused from an earlier run)'
+    return text
+
+
 def coord_text(p):
     """A point as ``(x, y)``, millimetre precision, trailing zeros dropped."""
     def short(v):
@@ -576,9 +591,8 @@ def results_text(res):
     out.append(text_table(['waypoint', 'worst n.u', 'at', 'for goal', 'points x goals',
                            'result', 'fell back'], rows))
     tr = res['training']
-    out += ['', f'training (manifest): {fnum(tr.get("train_s"), 1)} s wall-clock, '
-                f'{tr.get("jobs")} job(s); per waypoint: ' + ', '.join(
-                    f'{p["id"]}: {fnum(p["time_s"], 1)} s' for p in tr['per_waypoint'])]
+    out += ['', f'training (manifest): {training_text(tr)}; per waypoint: ' + ', '.join(
+        f'{p["id"]}: {fnum(p["time_s"], 1)} s' for p in tr['per_waypoint'])]
     hist = res['optimiser']['history']
     if hist:
         labels = res['optimiser'].get('labels', {})
