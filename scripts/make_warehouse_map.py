@@ -50,10 +50,11 @@ WAYPOINTS = [
 #: Training overrides for a map this size: panels of 0.4 m instead of 0.25 m keep the
 #: basis at about 430 functions for ~170 m of boundary; the V* grid matches the map's
 #: cells and the fitting grid is coarser than on the 5 m paper map.
-#: A larger source offset (0.8 h = 0.32 m) than the paper map's: with 0.4 h the safety rows
-#: of this map were infeasible at a 0.1 m/s margin (the sources must reach farther).
-TRAINING = {'panel_length': 0.4, 'panel_offset': 0.8, 'vstar_resolution': 0.05,
-            'grid_spacing': 0.2}
+#: A larger source offset (0.8 h = 0.32 m) and a smaller margin (0.03 m/s) than the
+#: paper map's: with 0.4 h the safety rows of this map were infeasible even at 0.01 m/s,
+#: with 0.8 h at 0.1 m/s for some RBF-centre goals, and feasible for all at 0.03 m/s.
+TRAINING = {'panel_length': 0.4, 'panel_offset': 0.8, 'safety_margin': 0.03,
+            'vstar_resolution': 0.05, 'grid_spacing': 0.2}
 
 
 def racks():

@@ -83,7 +83,9 @@ def solve_ldp(G, h):
     f[-1] = 1.0
     u, _ = nnls(E, f, maxiter=50 * E.shape[1])
     r = E @ u - f
-    if abs(r[-1]) < 1e-12:
+    # r[-1] -> 0 is Farkas' certificate of infeasibility; near it x = -r / r[-1] blows up,
+    # so a tiny r[-1] relative to the residual is treated as infeasible too.
+    if abs(r[-1]) < 1e-9 * max(1.0, float(np.linalg.norm(r[:-1]))):
         raise RuntimeError('the safety constraints are infeasible')
     return -r[:-1] / r[-1], int(np.count_nonzero(u))
 
