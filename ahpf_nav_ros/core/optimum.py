@@ -38,6 +38,10 @@ import shapely
 import skfmm
 from scipy import ndimage
 
+# One implementation of the exact straight-segment cost; re-exported here because the
+# tests of V* build their reference costs from it.
+from ahpf_nav_ros.core.path_cost import polyline_cost, segment_cost  # noqa: F401
+
 
 def _cost_weights(alpha, beta):
     alpha, beta = float(alpha), float(beta)
@@ -52,72 +56,6 @@ def _point(p, name):
     if p.shape != (2,) or not np.all(np.isfinite(p)):
         raise ValueError(f'{name}: must be a finite (2,) point, got {p!r}')
     return p
-
-
-def segment_cost(a, b, goal, alpha, beta):
-    """Cost of moving along the straight segment ``a -> b`` with optimal timing.
-
-    Along a fixed path the best timing moves at speed ``sqrt(alpha/beta) r`` and the cost
-    is ``2 sqrt(alpha beta) int r ds``, which for a segment has the closed form
-    ``2 sqrt(alpha beta) (F(L + c) - F(c))`` with ``L = |b - a|``, ``t = (b - a) / L``,
-    ``c = (a - p_d) . t``, ``h^2 = |a - p_d|^2 - c^2`` and
-    ``F(s) = (s sqrt(s^2 + h^2) + h^2 asinh(s / h)) / 2``.
-
-    Parameters
-    ----------
-    a, b : array_like, shape (2,) or (N, 2)
-        Segment ends, metres.
-    goal : array_like, shape (2,)
-        Goal ``p_d``, metres.
-    alpha, beta : float
-        Cost weights (> 0).
-
-    Returns
-    -------
-    float or ndarray, shape (N,)
-        Cost of each segment.
-    """
-    k = np.sqrt(np.prod(_cost_weights(alpha, beta)))
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    single = a.ndim == 1 and b.ndim == 1
-    a, b = np.atleast_2d(a), np.atleast_2d(b)
-    d = b - a
-    length = np.hypot(d[:, 0], d[:, 1])
-    t = d / np.where(length > 0, length, 1.0)[:, None]
-    rel = a - _point(goal, 'goal')
-    c = np.einsum('ij,ij->i', rel, t)
-    h2 = np.maximum(np.einsum('ij,ij->i', rel, rel) - c * c, 0.0)
-    h = np.sqrt(h2)
-    safe_h = np.where(h > 0, h, 1.0)
-
-    def antiderivative(s):
-        # the asinh term vanishes as h -> 0, where F(s) = s |s| / 2
-        return 0.5 * (s * np.sqrt(s * s + h2) + np.where(h > 0, h2 * np.arcsinh(s / safe_h), 0))
-
-    cost = 2.0 * k * (antiderivative(length + c) - antiderivative(c))
-    return float(cost[0]) if single else cost
-
-
-def polyline_cost(points, goal, alpha, beta):
-    """Cost of a polyline followed with optimal timing: the sum of its segment costs.
-
-    Parameters
-    ----------
-    points : array_like, shape (M, 2)
-        Vertices, metres, in travel order.
-    goal, alpha, beta
-        As for :func:`segment_cost`.
-
-    Returns
-    -------
-    float
-    """
-    pts = np.asarray(points, dtype=float)
-    if pts.ndim != 2 or pts.shape[1] != 2:
-        raise ValueError(f'points: must have shape (M, 2), got {pts.shape}')
-    if len(pts) < 2:
-        return 0.0
-    return float(segment_cost(pts[:-1], pts[1:], goal, alpha, beta).sum())
 
 
 class OptimalCostField:
