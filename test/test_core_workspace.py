@@ -393,3 +393,12 @@ def test_waypoint_lookup():
     assert ws.waypoint(3).center.tolist() == [1.0, 4.0]
     with pytest.raises(KeyError, match='no waypoint with id 9'):
         ws.waypoint(9)
+
+
+@pytest.mark.parametrize('key, value, message', [
+    ('cost', 0, r'^cost: must be a mapping'),
+    ('obstacles', '', r'^obstacles: must be a list'),
+    ('training', [], r'^training: must be a mapping'),
+])
+def test_falsy_values_of_the_wrong_type_are_refused(tmp_path, key, value, message):
+    rejected(tmp_path, edited(**{key: value}), message)

@@ -34,6 +34,8 @@ def atomic_write(path, data):
     directory = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix='.tmp-', dir=directory)
     try:
+        # mkstemp creates 0600; policy files are meant to be read by other users' nodes.
+        os.fchmod(fd, 0o644)
         with os.fdopen(fd, 'wb') as stream:
             stream.write(data)
             stream.flush()

@@ -156,6 +156,12 @@ def _polygon(value, key):
     return orient(poly, 1.0)
 
 
+def _or_default(value, default):
+    # Only an absent or null key takes the default: `cost: 0` or `obstacles: ''` must
+    # reach the type checks and be refused, not be read as empty.
+    return default if value is None else value
+
+
 def _ring_coords(ring):
     coords = np.asarray(ring.coords)[:-1]
     return [[float(x), float(y)] for x, y in coords]
@@ -295,7 +301,7 @@ class Workspace:
         if not isinstance(name, str) or not name:
             raise WorkspaceError('name', 'must be a non-empty string')
         radius = _number(data.get('robot_radius', 0.0), 'robot_radius', non_negative=True)
-        cost = data.get('cost', {}) or {}
+        cost = _or_default(data.get('cost'), {})
         if not isinstance(cost, dict):
             raise WorkspaceError('cost', 'must be a mapping {alpha, beta}')
         for key in cost:
@@ -303,7 +309,7 @@ class Workspace:
                 raise WorkspaceError(f'cost.{key}', 'unknown key (known: alpha, beta)')
         alpha = _number(cost.get('alpha', 0.5), 'cost.alpha', positive=True)
         beta = _number(cost.get('beta', 0.5), 'cost.beta', positive=True)
-        training = data.get('training', {}) or {}
+        training = _or_default(data.get('training'), {})
         TrainingConfig.from_dict(training)
         waypoints = cls._parse_waypoints(data.get('waypoints'))
 
@@ -318,7 +324,7 @@ class Workspace:
             if 'boundary' not in data:
                 raise WorkspaceError('boundary', 'required (or give map: FILE.yaml)')
             boundary = _polygon(data['boundary'], 'boundary')
-            raw = data.get('obstacles', []) or []
+            raw = _or_default(data.get('obstacles'), [])
             if not isinstance(raw, list):
                 raise WorkspaceError('obstacles', 'must be a list of polygons')
             obstacles = []
@@ -364,7 +370,7 @@ class Workspace:
         if not isinstance(rel, str) or not rel:
             raise WorkspaceError('map', 'must be the path of a map_server YAML file')
         path = rel if os.path.isabs(rel) else os.path.join(base_dir or os.getcwd(), rel)
-        options = data.get('map_options', {}) or {}
+        options = _or_default(data.get('map_options'), {})
         if not isinstance(options, dict):
             raise WorkspaceError('map_options', 'must be a mapping')
         keep = np.array([wp.center for wp in waypoints])
