@@ -9,8 +9,8 @@ from ahpf_nav_ros.core.optimise import FreeGrid, _cyclic_projection, optimise_po
 from ahpf_nav_ros.core.rollout import rollout_policy
 from ahpf_nav_ros.core.safety import dense_check
 
-# Small but real: few starts, two rounds, on waypoint 4 (the cheapest to optimise).
-SMALL = dict(iterations=2, boundary_starts=16, grid_spacing=0.15)
+# Small but real: few starts, three rounds, on waypoint 4 (the cheapest to optimise).
+SMALL = dict(iterations=3, boundary_starts=24, grid_spacing=0.1)
 
 
 @pytest.fixture(scope='module')
@@ -97,3 +97,18 @@ def test_free_grid_gradient_of_a_linear_field_and_no_bridging(paper_workspace):
     below = np.argmin(np.linalg.norm(grid.centres - [1.0, 2.3], axis=2))
     iy, ix = np.unravel_index(below, grid.shape)
     assert not grid.link_y[iy:iy + 4, ix].any()
+
+
+def test_eikonal_warm_start_fits_the_optimal_field_safely(paper_workspace, paper_config,
+                                                          paper_basis, paper_initial):
+    panels, _ = paper_basis
+    config = replace(paper_config, warm_start='eikonal', iterations=0, boundary_starts=16,
+                     grid_spacing=0.15)
+    wp = paper_workspace.waypoint(4)
+    initial, info = paper_initial[4]
+    policy, opt = optimise_policy(paper_workspace, initial, panels, wp, config, seed=0,
+                                  log=lambda m: None, constraints=info['constraints'])
+    labels = [h['label'] for h in opt['history']]
+    assert labels == ['initial', 'eikonal fit']
+    assert opt['history'][1]['mean_cost'] < 0.8 * opt['history'][0]['mean_cost']
+    assert dense_check(policy, panels, wp, config).passed

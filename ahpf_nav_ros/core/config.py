@@ -55,7 +55,11 @@ class TrainingConfig:
         Policy improvement: ``'qp'`` (exact constrained least squares), ``'pgd'`` (the
         paper's projected gradient descent) or ``'initial'`` (no optimisation).
     warm_start : str
-        ``'eikonal'`` (fit the optimal field of V* first) or ``'min_norm'``.
+        ``'min_norm'`` (policy iteration from the initial policy, default) or
+        ``'eikonal'`` (first fit the optimal field ``-grad V*/(2 beta)``). Measured with
+        benchmarks/bench_optimiser.py on the paper map the two end at the same cost
+        (cost/V* into each waypoint 1.19/2.71/2.54/1.32 vs 1.18/2.75/2.50/1.31) and
+        min_norm trains ~20 % faster, so it is the default.
     iterations : int
         Policy-iteration rounds (each is one evaluation and one improvement).
     damping : float
@@ -98,7 +102,7 @@ class TrainingConfig:
     rollout_max_dt: float = 0.05
     rollout_tolerance: float = 1e-3
     method: str = 'qp'
-    warm_start: str = 'eikonal'
+    warm_start: str = 'min_norm'
     iterations: int = 6
     damping: float = 0.5
     speed_cap: float = 3.0
