@@ -375,9 +375,17 @@ class Workspace:
             raise WorkspaceError('map_options', 'must be a mapping')
         keep = np.array([wp.center for wp in waypoints])
         boundary, holes = occupancy_map.free_space_from_map(path, keep, **options)
+        # Hash the image as well as the YAML: editing only the PGM changes the map.
+        digest = hashlib.sha256()
         with open(path, 'rb') as stream:
-            digest = hashlib.sha256(stream.read()).hexdigest()
-        return boundary, holes, {'map': rel, 'map_sha256': digest, 'map_options': options}
+            digest.update(stream.read())
+        with open(path, encoding='utf-8') as stream:
+            image = (yaml.safe_load(stream) or {}).get('image', '')
+        image_path = os.path.join(os.path.dirname(path), str(image))
+        with open(image_path, 'rb') as stream:
+            digest.update(stream.read())
+        return boundary, holes, {'map': rel, 'map_sha256': digest.hexdigest(),
+                                 'map_options': options}
 
     # ------------------------------------------------------------------ queries
 
