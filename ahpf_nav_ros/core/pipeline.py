@@ -25,7 +25,8 @@ from ahpf_nav_ros.core.basis import build_basis
 from ahpf_nav_ros.core.config import TrainingConfig
 from ahpf_nav_ros.core.policy import FatasPolicy
 from ahpf_nav_ros.core.policy_set import (MANIFEST, SCHEMA_VERSION, PolicySet, policy_bytes,
-                                          read_manifest, sha256_file, write_manifest)
+                                          read_manifest, sha256_file, waypoint_file,
+                                          write_manifest)
 from ahpf_nav_ros.core.safety import dense_check, initial_policy
 from ahpf_nav_ros.core.workspace import Workspace
 
@@ -180,7 +181,7 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
             init_pol, final_pol, info = results[wid]
             files = {}
             for tag, pol in (('', final_pol), ('_initial', init_pol)):
-                name = f'waypoint_{wid}{tag}.npz'
+                name = waypoint_file(wid, initial=bool(tag))
                 data = policy_bytes(pol)
                 with open(os.path.join(staging, name), 'wb') as stream:
                     stream.write(data)

@@ -24,9 +24,9 @@ SCHEMA_VERSION = 1
 MANIFEST = 'manifest.json'
 
 
-def waypoint_file(wid):
-    """File name of a waypoint's policy."""
-    return f'waypoint_{wid}.npz'
+def waypoint_file(wid, initial=False):
+    """File name of a waypoint's final (or initial) policy."""
+    return f'waypoint_{wid}_initial.npz' if initial else f'waypoint_{wid}.npz'
 
 
 def atomic_write(path, data):
@@ -58,14 +58,6 @@ def sha256_file(path):
     """sha256 (hex) of a file's bytes."""
     with open(path, 'rb') as stream:
         return hashlib.sha256(stream.read()).hexdigest()
-
-
-def write_policy(directory, wid, policy):
-    """Write one waypoint's npz atomically; return ``(file name, sha256)``."""
-    data = policy_bytes(policy)
-    name = waypoint_file(wid)
-    atomic_write(os.path.join(directory, name), data)
-    return name, hashlib.sha256(data).hexdigest()
 
 
 def write_manifest(directory, manifest):
