@@ -33,7 +33,10 @@ MAX_LINEAR = 0.5
 MAX_ANGULAR = 1.5
 LOOKAHEAD = 0.02
 TOLERANCE = 0.05
-ODOM_TIMEOUT = 0.5
+# 2 s, not 0.5 s: on this machine a reliable DDS sample is now and then delivered ~2 s
+# late (seen in 1-4 of 16 tests per run at 0.5 s, in the old code too); staleness itself
+# is tested with explicit ages (2 x ODOM_TIMEOUT) and by the watchdog test.
+ODOM_TIMEOUT = 2.0
 
 #: Free-space test poses (x, y, yaw) of the paper map, including headings far from 0.
 POSES = [(1.3, 0.6, 0.0), (4.5, 2.0, math.pi / 2), (2.0, 3.5, -2.5), (0.6, 4.4, 3.0),
