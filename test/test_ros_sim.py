@@ -62,12 +62,15 @@ def test_holonomic_motion_in_base_frame(harness):
     x, y, yaw = _pose(last)
     assert x == pytest.approx(1.0, abs=1e-9) and yaw == pytest.approx(math.pi / 2)
     assert last.twist.twist.linear.x == pytest.approx(0.5)
-    # Odometry stamps advance with the motion: displacement = speed * elapsed stamp time.
+    # Odometry stamps advance with the motion: each step moves by the reported (applied)
+    # twist times the stamp interval. Summed step by step, so that a command that lapsed
+    # for a while (a late DDS sample) does not count as motion time.
     msgs = odom.snapshot()
-    moving = [m for m in msgs if m.twist.twist.linear.x > 0]
-    t0, t1 = (cv.time_to_seconds(m.header.stamp) for m in (moving[0], moving[-1]))
-    y0 = _pose(moving[0])[1]
-    assert _pose(moving[-1])[1] - y0 == pytest.approx(0.5 * (t1 - t0), rel=0.05)
+    stamps = [cv.time_to_seconds(m.header.stamp) for m in msgs]
+    expected = sum(msgs[k + 1].twist.twist.linear.x * (stamps[k + 1] - stamps[k])
+                   for k in range(len(msgs) - 1))
+    assert expected > 0.4
+    assert _pose(msgs[-1])[1] - _pose(msgs[0])[1] == pytest.approx(expected, rel=0.05)
 
 
 def test_unicycle_ignores_sideways_command_and_turns(harness):
