@@ -63,11 +63,12 @@ def test_holonomic_motion_in_base_frame(harness):
     assert x == pytest.approx(1.0, abs=1e-9) and yaw == pytest.approx(math.pi / 2)
     assert last.twist.twist.linear.x == pytest.approx(0.5)
     # Odometry stamps advance with the motion: each step moves by the reported (applied)
-    # twist times the stamp interval. Summed step by step, so that a command that lapsed
-    # for a while (a late DDS sample) does not count as motion time.
+    # twist times the stamp interval, which the simulator caps at 5 periods (0.1 s at
+    # 50 Hz) after a stall. Summed step by step, so that a command that lapsed for a while
+    # (a late DDS sample) or a starved timer does not count as motion time.
     msgs = odom.snapshot()
     stamps = [cv.time_to_seconds(m.header.stamp) for m in msgs]
-    expected = sum(msgs[k + 1].twist.twist.linear.x * (stamps[k + 1] - stamps[k])
+    expected = sum(msgs[k + 1].twist.twist.linear.x * min(stamps[k + 1] - stamps[k], 0.1)
                    for k in range(len(msgs) - 1))
     assert expected > 0.4
     assert _pose(msgs[-1])[1] - _pose(msgs[0])[1] == pytest.approx(expected, rel=0.05)
