@@ -25,7 +25,8 @@ from ahpf_nav_ros.core.basis import build_basis
 from ahpf_nav_ros.core.config import TrainingConfig
 from ahpf_nav_ros.core.policy import FatasPolicy
 from ahpf_nav_ros.core.policy_set import (MANIFEST, SCHEMA_VERSION, PolicySet, policy_bytes,
-                                          read_manifest, sha256_file, waypoint_file,
+                                          load_policy_file, read_manifest, sha256_file,
+                                          waypoint_file,
                                           write_manifest)
 from ahpf_nav_ros.core.safety import dense_check, initial_policy
 from ahpf_nav_ros.core.workspace import Workspace
@@ -114,11 +115,6 @@ def _reusable(out_dir, manifest, settings_hash):
     return out
 
 
-def _load_arrays(path):
-    with np.load(path, allow_pickle=False) as arrays:
-        return FatasPolicy.from_arrays({k: arrays[k] for k in arrays.files})
-
-
 def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=None,
                     log=_print):
     """Train a workspace's waypoints and write the policy directory.
@@ -192,8 +188,9 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
                      'stats': info}
         else:
             entry = reuse[wid]
-            init_pol = _load_arrays(os.path.join(out_dir, entry['initial_file']))
-            final_pol = _load_arrays(os.path.join(out_dir, entry['file']))
+            init_pol = load_policy_file(os.path.join(out_dir, entry['initial_file']),
+                                        entry['initial_sha256'])
+            final_pol = load_policy_file(os.path.join(out_dir, entry['file']), entry['sha256'])
         initial[wid], final[wid] = init_pol, final_pol
         entries.append(entry)
 

@@ -88,6 +88,26 @@ def read_manifest(directory):
     return manifest
 
 
+def load_policy_file(path, sha256):
+    """Load one waypoint npz after checking it exists and matches its manifest sha256.
+
+    Raises
+    ------
+    PolicyError
+        Missing, modified or unreadable file.
+    """
+    if not os.path.isfile(path):
+        raise PolicyError(f'{path} is missing')
+    if sha256_file(path) != sha256:
+        raise PolicyError(f'{path} does not match the sha256 in the manifest '
+                          '(corrupt or modified)')
+    try:
+        with np.load(path, allow_pickle=False) as arrays:
+            return FatasPolicy.from_arrays({k: arrays[k] for k in arrays.files})
+    except (OSError, ValueError, KeyError) as exc:
+        raise PolicyError(f'{path} is not a valid policy file: {exc}') from None
+
+
 class PolicySet:
     """The trained policies of one workspace.
 
@@ -203,17 +223,8 @@ class PolicySet:
             if wid not in workspace.waypoint_ids:
                 raise PolicyError(f'{directory}: policy for waypoint {wid!r}, which the '
                                   'workspace does not have')
-            path = os.path.join(directory, str(entry.get('file')))
-            if not os.path.isfile(path):
-                raise PolicyError(f'{path} is missing')
-            if sha256_file(path) != entry.get('sha256'):
-                raise PolicyError(f'{path} does not match the sha256 in the manifest '
-                                  '(corrupt or modified)')
-            try:
-                with np.load(path, allow_pickle=False) as arrays:
-                    policy = FatasPolicy.from_arrays({k: arrays[k] for k in arrays.files})
-            except (OSError, ValueError, KeyError) as exc:
-                raise PolicyError(f'{path} is not a valid policy file: {exc}') from None
+            policy = load_policy_file(os.path.join(directory, str(entry.get('file'))),
+                                      entry.get('sha256'))
             policies[wid] = policy
         sizes = {len(p.basis) for p in policies.values()}
         if len(sizes) != 1:

@@ -46,8 +46,7 @@ from ahpf_nav_ros.core import costs as cost_tables
 from ahpf_nav_ros.core.config import TrainingConfig
 from ahpf_nav_ros.core.errors import PolicyError, WorkspaceError
 from ahpf_nav_ros.core.optimum import optimal_cost_refined
-from ahpf_nav_ros.core.policy import FatasPolicy
-from ahpf_nav_ros.core.policy_set import PolicySet, atomic_write, sha256_file
+from ahpf_nav_ros.core.policy_set import PolicySet, atomic_write, load_policy_file
 from ahpf_nav_ros.evaluation import tables
 
 SCHEMA = 'ahpf_nav_ros.evaluate/1'
@@ -125,17 +124,8 @@ def load_initial_policies(directory, manifest):
         if not name:
             raise PolicyError(f'{directory}: the manifest entry of waypoint {entry.get("id")} '
                               'has no initial_file (trained by an older train_policies?)')
-        path = os.path.join(directory, str(name))
-        if not os.path.isfile(path):
-            raise PolicyError(f'{path} is missing')
-        if sha256_file(path) != entry.get('initial_sha256'):
-            raise PolicyError(f'{path} does not match the sha256 in the manifest '
-                              '(corrupt or modified)')
-        try:
-            with np.load(path, allow_pickle=False) as arrays:
-                out[entry['id']] = FatasPolicy.from_arrays({k: arrays[k] for k in arrays.files})
-        except (OSError, ValueError, KeyError) as exc:
-            raise PolicyError(f'{path} is not a valid policy file: {exc}') from None
+        out[entry['id']] = load_policy_file(os.path.join(directory, str(name)),
+                                            entry.get('initial_sha256'))
     return out
 
 
