@@ -24,12 +24,19 @@ class TrainingConfig:
     panel_end_trim : float
         How much each source copy is shortened at both ends, as a fraction of the
         offset, so that no source end lies on a neighbouring edge at a corner.
+    goal_features : str
+        ``'rbf'`` (the paper's Gaussian RBFs) or ``'bilinear'`` (hat functions on the
+        same grid; exact for weights linear in the goal, see :mod:`.policy`).
     rbf_grid : int
-        RBF centres per axis over each waypoint region (``rbf_grid**2`` in all).
+        Feature centres per axis over each waypoint region (``rbf_grid**2`` in all).
     rbf_overlap : float
         Value ``c`` at which two neighbouring RBFs overlap at their midpoint.
     safety_points_per_panel : int
         Constraint points per panel, including points near both panel ends.
+    safety_end_inset : float
+        Distance of the first and last constraint point from the panel's ends, as a
+        fraction of its length; 0 puts points on the vertices themselves, where the
+        field of offset sources is smooth and the largest dips between points were.
     safety_margin : float
         Required inward speed ``n . u`` at constraint points, m/s.
     dense_factor : int
@@ -88,9 +95,11 @@ class TrainingConfig:
     panel_length: float = 0.25
     panel_offset: float = 0.4
     panel_end_trim: float = 0.5
+    goal_features: str = 'rbf'
     rbf_grid: int = 3
     rbf_overlap: float = 0.6
     safety_points_per_panel: int = 8
+    safety_end_inset: float = 0.02
     safety_margin: float = 0.1
     dense_factor: int = 10
     dense_goal_grid: int = 5
@@ -156,7 +165,8 @@ class TrainingConfig:
     def validate(self, key='training'):
         """Check ranges; raise :class:`WorkspaceError` naming the field."""
         choices = {'basis_kind': ('panel', 'point'), 'method': ('qp', 'pgd', 'initial'),
-                   'warm_start': ('eikonal', 'min_norm'), 'qp_solver': ('nnls', 'osqp')}
+                   'warm_start': ('eikonal', 'min_norm'), 'qp_solver': ('nnls', 'osqp'),
+                   'goal_features': ('rbf', 'bilinear')}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise WorkspaceError(f'{key}.{name}', f'must be one of {allowed}')
@@ -171,6 +181,8 @@ class TrainingConfig:
                 raise WorkspaceError(f'{key}.{name}', 'must lie in (0, 1)')
         if not 0 < self.damping <= 1:
             raise WorkspaceError(f'{key}.damping', 'must lie in (0, 1]')
+        if not 0 <= self.safety_end_inset < 0.5:
+            raise WorkspaceError(f'{key}.safety_end_inset', 'must lie in [0, 0.5)')
         if not 0 <= self.panel_end_trim < 1:
             raise WorkspaceError(f'{key}.panel_end_trim', 'must lie in [0, 1)')
         if self.ridge < 0:

@@ -184,7 +184,7 @@ class _Context:
         self.starts_inner = inner[pick]
         self.grid = inner
         self.points, self.normals = panels.sample(
-            constraint_fractions(config.safety_points_per_panel))
+            constraint_fractions(config.safety_points_per_panel, config.safety_end_inset))
         self.margins = None
         self.designs = [design_matrix(self.basis, self.grid, g) for g in self.goals]
         self.base = [-(self.grid - g) for g in self.goals]

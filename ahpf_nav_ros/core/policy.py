@@ -1,10 +1,19 @@
 """FATAS policies: field weights as a function of the goal, ``w(p_d) = W^T s(p_d)``.
 
 ``s(p_d) = [1, exp(-(eps ||p_d - c_l||)^2)]`` with RBF centres ``c_l`` on a regular grid
-over the waypoint region. ``W`` has shape ``(K_c + 1, K + 1)``; column 0 belongs to the
-goal term ``ln ||p - p_d||`` and is fixed to ``[1, 0, ..., 0]`` (eq. 15-16), so
+over the waypoint region (the paper's features), or ``s(p_d) = [1, hat_l(p_d)]`` with
+bilinear hat functions on the same grid. ``W`` has shape ``(K_c + 1, K + 1)``; column 0
+belongs to the goal term ``ln ||p - p_d||`` and is fixed to ``[1, 0, ..., 0]``
+(eq. 15-16), so
 
     u(p; p_d) = -(p - p_d) - r^2 sum_k w_k(p_d) grad phi_k(p).
+
+Why the hats: the safety rows of a goal move with it (``b = margin + n . (z - p_d)``
+changes by up to the goal's displacement, 0.1-0.2 m/s between neighbouring centres,
+against a margin of a few cm/s), so the weights between training goals must follow
+that change. Hats are non-negative, sum to one and reproduce functions linear in the
+goal exactly; Gaussians plus a constant do not, and on large maps their interpolation
+error alone broke the dense check.
 """
 
 import numpy as np
@@ -14,36 +23,34 @@ from ahpf_nav_ros.core.kernels import anchors_of, field_kernel
 from ahpf_nav_ros.core.workspace import as_points
 
 
-class RbfGoalFeatures:
-    """Gaussian RBF features of the goal over one waypoint region.
+#: Codes of the goal-feature kinds in policy files.
+FEATURE_CODES = {'rbf': 0, 'bilinear': 1}
 
-    Parameters
-    ----------
-    centers : ndarray, shape (K_c, 2)
-        RBF centres, metres.
-    eps : float
-        Shape parameter, 1/m.
+
+def region_grid(waypoint, grid):
+    """Grid nodes over a waypoint region, edges included.
+
+    Returns
+    -------
+    xs : ndarray, shape (grid,)
+    ys : ndarray, shape (grid,)
+    nodes : ndarray, shape (grid**2, 2)
+        Row-major in ``y`` (``x`` varies fastest), metres.
+    """
+    xs = np.linspace(waypoint.lower[0], waypoint.upper[0], grid)
+    ys = np.linspace(waypoint.lower[1], waypoint.upper[1], grid)
+    gx, gy = np.meshgrid(xs, ys)
+    return xs, ys, np.stack([gx.ravel(), gy.ravel()], axis=1)
+
+
+class GoalFeatures:
+    """Goal features ``s(p_d) = [1, f_1(p_d), ..., f_Kc(p_d)]``.
+
+    ``centers``, shape (K_c, 2), holds the nodes in metres; subclasses give ``_values``,
+    the ``f_l`` for goals of shape (M, 2).
     """
 
-    def __init__(self, centers, eps):
-        self.centers = np.asarray(centers, dtype=float).reshape(-1, 2)
-        self.eps = float(eps)
-
-    @classmethod
-    def for_region(cls, waypoint, grid=3, overlap=0.6):
-        """Centres on a ``grid x grid`` lattice over the region, edges included.
-
-        ``eps`` makes two neighbours with equal weights overlap at ``overlap`` at their
-        midpoint, ``exp(-(eps h_c / 2)^2) = overlap``, with ``h_c`` the larger spacing.
-        """
-        if grid == 1:
-            return cls(waypoint.center[None, :], 0.0)
-        xs = np.linspace(waypoint.lower[0], waypoint.upper[0], grid)
-        ys = np.linspace(waypoint.lower[1], waypoint.upper[1], grid)
-        gx, gy = np.meshgrid(xs, ys)
-        spacing = float(np.max(waypoint.size)) / (grid - 1)
-        eps = 2.0 * np.sqrt(-np.log(overlap)) / spacing
-        return cls(np.stack([gx.ravel(), gy.ravel()], axis=1), eps)
+    centers = np.zeros((0, 2))
 
     def __len__(self):
         return len(self.centers) + 1
@@ -60,8 +67,137 @@ class RbfGoalFeatures:
         ndarray, shape (M, K_c + 1)
         """
         g = np.atleast_2d(np.asarray(goals, dtype=float))
+        return np.concatenate([np.ones((len(g), 1)), self._values(g)], axis=1)
+
+    def _values(self, goals):
+        raise NotImplementedError
+
+
+class RbfGoalFeatures(GoalFeatures):
+    """Gaussian RBF features of the goal over one waypoint region.
+
+    Parameters
+    ----------
+    centers : ndarray, shape (K_c, 2)
+        RBF centres, metres.
+    eps : float
+        Shape parameter, 1/m.
+    """
+
+    kind = 'rbf'
+
+    def __init__(self, centers, eps):
+        self.centers = np.asarray(centers, dtype=float).reshape(-1, 2)
+        self.eps = float(eps)
+
+    @classmethod
+    def for_region(cls, waypoint, grid=3, overlap=0.6):
+        """Centres on a ``grid x grid`` lattice over the region, edges included.
+
+        ``eps`` makes two neighbours with equal weights overlap at ``overlap`` at their
+        midpoint, ``exp(-(eps h_c / 2)^2) = overlap``, with ``h_c`` the larger spacing.
+        """
+        if grid == 1:
+            return cls(waypoint.center[None, :], 0.0)
+        _, _, nodes = region_grid(waypoint, grid)
+        spacing = float(np.max(waypoint.size)) / (grid - 1)
+        eps = 2.0 * np.sqrt(-np.log(overlap)) / spacing
+        return cls(nodes, eps)
+
+    def _values(self, g):
         d2 = np.sum((g[:, None, :] - self.centers[None, :, :]) ** 2, axis=2)
-        return np.concatenate([np.ones((len(g), 1)), np.exp(-(self.eps ** 2) * d2)], axis=1)
+        return np.exp(-(self.eps ** 2) * d2)
+
+    def to_arrays(self):
+        """Arrays for saving, keyed by name."""
+        return {'goal_features': np.array(FEATURE_CODES[self.kind]),
+                'rbf_centers': self.centers, 'rbf_eps': np.array(self.eps)}
+
+
+class BilinearGoalFeatures(GoalFeatures):
+    """Bilinear hat features of the goal on a grid over one waypoint region.
+
+    ``s(p_d) = [1, hat_l(p_d)]`` with ``hat_l(x, y) = h_i(x) h_j(y)`` the tensor product
+    of 1-D hats on the grid nodes. Goals outside the grid are clamped to it, so the
+    hats always sum to one.
+
+    Parameters
+    ----------
+    xs : array_like, shape (n_x,)
+        Increasing node abscissae, metres.
+    ys : array_like, shape (n_y,)
+        Increasing node ordinates, metres.
+    """
+
+    kind = 'bilinear'
+
+    def __init__(self, xs, ys):
+        self.xs = np.asarray(xs, dtype=float).ravel()
+        self.ys = np.asarray(ys, dtype=float).ravel()
+        for name, nodes in (('xs', self.xs), ('ys', self.ys)):
+            if len(nodes) < 1 or np.any(np.diff(nodes) <= 0):
+                raise ValueError(f'{name} must be non-empty and strictly increasing')
+        gx, gy = np.meshgrid(self.xs, self.ys)
+        self.centers = np.stack([gx.ravel(), gy.ravel()], axis=1)
+
+    @classmethod
+    def for_region(cls, waypoint, grid=3):
+        """Nodes on a ``grid x grid`` lattice over the region, edges included."""
+        if grid == 1:
+            return cls(waypoint.center[:1], waypoint.center[1:])
+        xs, ys, _ = region_grid(waypoint, grid)
+        return cls(xs, ys)
+
+    @staticmethod
+    def _hats(values, nodes):
+        if len(nodes) == 1:
+            return np.ones((len(values), 1))
+        v = np.clip(values, nodes[0], nodes[-1])
+        cell = np.clip(np.searchsorted(nodes, v, side='right') - 1, 0, len(nodes) - 2)
+        t = (v - nodes[cell]) / (nodes[cell + 1] - nodes[cell])
+        out = np.zeros((len(values), len(nodes)))
+        rows = np.arange(len(values))
+        out[rows, cell] = 1.0 - t
+        out[rows, cell + 1] += t
+        return out
+
+    def _values(self, g):
+        hx = self._hats(g[:, 0], self.xs)
+        hy = self._hats(g[:, 1], self.ys)
+        return (hy[:, :, None] * hx[:, None, :]).reshape(len(g), -1)
+
+    def to_arrays(self):
+        """Arrays for saving, keyed by name."""
+        return {'goal_features': np.array(FEATURE_CODES[self.kind]),
+                'feature_xs': self.xs, 'feature_ys': self.ys}
+
+
+def goal_features_for(waypoint, config):
+    """The goal features a training config asks for, over one waypoint region.
+
+    Parameters
+    ----------
+    waypoint : Waypoint
+    config : TrainingConfig
+        Uses ``goal_features``, ``rbf_grid`` and ``rbf_overlap``.
+
+    Returns
+    -------
+    RbfGoalFeatures or BilinearGoalFeatures
+    """
+    if config.goal_features == 'bilinear':
+        return BilinearGoalFeatures.for_region(waypoint, config.rbf_grid)
+    return RbfGoalFeatures.for_region(waypoint, config.rbf_grid, config.rbf_overlap)
+
+
+def features_from_arrays(arrays):
+    """Goal features saved by ``to_arrays``; files without a kind hold RBFs."""
+    code = int(arrays['goal_features']) if 'goal_features' in arrays else 0
+    if code == FEATURE_CODES['bilinear']:
+        return BilinearGoalFeatures(arrays['feature_xs'], arrays['feature_ys'])
+    if code != FEATURE_CODES['rbf']:
+        raise ValueError(f'unknown goal-feature code {code}')
+    return RbfGoalFeatures(arrays['rbf_centers'], float(arrays['rbf_eps']))
 
 
 class FatasPolicy:
@@ -71,7 +207,7 @@ class FatasPolicy:
     ----------
     basis : HarmonicBasis
         The ``K`` non-goal basis functions.
-    features : RbfGoalFeatures
+    features : GoalFeatures
         The goal features ``s(p_d)``, length ``K_c + 1``.
     W : ndarray, shape (K_c + 1, K + 1)
         Weights; column 0 must be ``[1, 0, ..., 0]``.
@@ -175,13 +311,12 @@ class FatasPolicy:
     def to_arrays(self):
         """Arrays for saving, keyed by name."""
         out = self.basis.to_arrays()
-        out.update({'W': self.W, 'rbf_centers': self.features.centers,
-                    'rbf_eps': np.array(self.features.eps)})
+        out.update(self.features.to_arrays())
+        out['W'] = self.W
         return out
 
     @classmethod
     def from_arrays(cls, arrays):
         """Inverse of :meth:`to_arrays`."""
         basis = HarmonicBasis.from_arrays(arrays)
-        features = RbfGoalFeatures(arrays['rbf_centers'], float(arrays['rbf_eps']))
-        return cls(basis, features, arrays['W'])
+        return cls(basis, features_from_arrays(arrays), arrays['W'])

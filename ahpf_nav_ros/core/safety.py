@@ -16,18 +16,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ahpf_nav_ros.core.policy import FatasPolicy, RbfGoalFeatures
+from ahpf_nav_ros.core.policy import FatasPolicy, goal_features_for, region_grid
 from ahpf_nav_ros.core.qp import GoalBlock, solve_per_goal, solve_policy_qp
 
 
-def constraint_fractions(count):
+def constraint_fractions(count, inset=0.02):
     """Positions along a panel for ``count`` constraint points, close to both ends.
+
+    Parameters
+    ----------
+    count : int
+    inset : float
+        Fraction of the panel between either end and the nearest point.
 
     Returns
     -------
     ndarray, shape (count,)
     """
-    return 0.02 + 0.96 * np.linspace(0.0, 1.0, count)
+    return inset + (1.0 - 2.0 * inset) * np.linspace(0.0, 1.0, count)
 
 
 def safety_rows(basis, points, normals, goal, margin):
@@ -58,10 +64,7 @@ def safety_rows(basis, points, normals, goal, margin):
 
 def region_goal_grid(waypoint, count):
     """A ``count x count`` grid of goals over a region, edges included, (count^2, 2)."""
-    xs = np.linspace(waypoint.lower[0], waypoint.upper[0], count)
-    ys = np.linspace(waypoint.lower[1], waypoint.upper[1], count)
-    gx, gy = np.meshgrid(xs, ys)
-    return np.stack([gx.ravel(), gy.ravel()], axis=1)
+    return region_grid(waypoint, count)[2]
 
 
 @dataclass
@@ -153,7 +156,7 @@ def solve_safe(basis, features, goals, points, normals, margins, fit=None, ridge
     Parameters
     ----------
     basis : HarmonicBasis
-    features : RbfGoalFeatures
+    features : GoalFeatures
     goals : ndarray, shape (M, 2)
         Goals whose fields must be safe, metres.
     points, normals : ndarray, shape (R, 2)
@@ -202,7 +205,7 @@ def solve_with_cuts(basis, features, panels, waypoint, config, points, normals, 
     Parameters
     ----------
     basis : HarmonicBasis
-    features : RbfGoalFeatures
+    features : GoalFeatures
     panels : Panels
     waypoint : Waypoint
     config : TrainingConfig
@@ -312,8 +315,9 @@ def initial_policy(basis, panels, waypoint, config, log=None):
         ``constraints``: the ``(points, normals, margins)`` arrays finally imposed.
     """
     t0 = time.perf_counter()
-    features = RbfGoalFeatures.for_region(waypoint, config.rbf_grid, config.rbf_overlap)
-    points, normals = panels.sample(constraint_fractions(config.safety_points_per_panel))
+    features = goal_features_for(waypoint, config)
+    points, normals = panels.sample(constraint_fractions(config.safety_points_per_panel,
+                                                         config.safety_end_inset))
     margins = np.full(len(features.centers), config.safety_margin)
     W, constraints, rounds = solve_with_cuts(basis, features, panels, waypoint, config,
                                              points, normals, margins, log=log)
