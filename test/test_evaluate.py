@@ -314,6 +314,9 @@ def test_report_references_figures_and_tables(evaluated):
 
 
 def test_bad_directory_exit_code_2(tmp_path, paper_policy_dir, capsys):
+    assert evaluate.main([str(paper_policy_dir[0]), '--append-report']) == 2
+    assert 'needs --report' in capsys.readouterr().err
+
     assert evaluate.main([str(tmp_path / 'missing')]) == 2
     err = capsys.readouterr().err
     assert err.count('\n') == 1 and err.startswith('evaluate_policies: ')
@@ -374,10 +377,17 @@ def test_other_workspace_random_disturbed_goals_no_paper_numbers(tmp_path):
     ws = Workspace.from_yaml(path)
     config = TrainingConfig.from_dict(dict(ws.training, method='initial'))
     train_workspace(ws, tmp_path / 'pol', config=config, log=lambda m: None)
+    page = tmp_path / 'results.md'
+    page.write_text('# Evaluation: another workspace\n\nits tables\n')
     code, out, err = run_main([tmp_path / 'pol', '--no-rrt', '--seed', '11', '--json',
                                tmp_path / 'e.json', '--vstar-resolution', '0.05',
-                               '--vstar-shifts', '1'])
+                               '--vstar-shifts', '1', '--report', page, '--append-report'])
     assert code == 0, err
+    # one results page for several workspaces: the old report stays, the new one follows
+    text = page.read_text()
+    assert text.startswith('# Evaluation: another workspace\n\nits tables\n\n---\n\n'
+                           f'# Evaluation: {ws.name}\n')
+    assert text.count('## Summary') == 1
     assert 'published' not in out and 'paper Table' not in out and 'paper init' not in out
     data = json.loads((tmp_path / 'e.json').read_text())
     assert data['paper_workspace'] is False and data['sets']['centres']['paper'] is None

@@ -61,6 +61,10 @@ def build_parser():
     parser.add_argument('--json', metavar='FILE', help='write every number to FILE (JSON)')
     parser.add_argument('--plots', metavar='DIR', help='write PNG figures into DIR')
     parser.add_argument('--report', metavar='FILE.md', help='write a markdown report')
+    parser.add_argument('--append-report', action='store_true',
+                        help='add the report to the end of an existing FILE.md (after a '
+                             'rule) instead of replacing it: one results page for several '
+                             'workspaces')
     parser.add_argument('--rrt-trials', type=_positive_int, default=RRT_TRIALS,
                         help=f'RRT* trials per transition (default {RRT_TRIALS}, the paper)')
     parser.add_argument('--rrt-vertices', type=int, default=RRT_VERTICES,
@@ -92,6 +96,9 @@ def main(argv=None):
         return 2
     if args.seed < 0:
         print('evaluate_policies: --seed must be non-negative', file=sys.stderr)
+        return 2
+    if args.append_report and not args.report:
+        print('evaluate_policies: --append-report needs --report FILE.md', file=sys.stderr)
         return 2
     try:
         evaluation = report.evaluate_directory(
@@ -129,7 +136,7 @@ def main(argv=None):
             report.write_json(results, args.json)
             print(f'results: {args.json}')
         if args.report:
-            report.write_report(results, args.report)
+            report.write_report(results, args.report, append=args.append_report)
             print(f'report: {args.report}')
     except OSError as exc:
         print(f'evaluate_policies: cannot write output: {exc}', file=sys.stderr)

@@ -847,6 +847,14 @@ def render_markdown(res, report_path=None):
     return '\n'.join(lines)
 
 
-def write_report(res, path):
-    """Render the markdown report and write it atomically."""
-    atomic_write(path, render_markdown(res, path).encode())
+def write_report(res, path, append=False):
+    """Render the markdown report and write it atomically.
+
+    With ``append`` and an existing ``path``, the report follows the file's text after a
+    horizontal rule (the whole file is rewritten atomically).
+    """
+    text = render_markdown(res, path)
+    if append and os.path.isfile(path):
+        with open(path, encoding='utf-8') as stream:
+            text = stream.read().rstrip('\n') + '\n\n---\n\n' + text
+    atomic_write(path, text.encode())
