@@ -12,4 +12,4 @@ waypoints:
   - {id: 6, center: [1.0, 6.0], size: [0.4, 0.4]}         # left side aisle
   - {id: 7, center: [16.5, 10.5], size: [0.4, 0.4]}       # open area, top right
 cost: {alpha: 0.5, beta: 0.5}
-training: {panel_length: 0.4, panel_offset: 0.8, safety_margin: 0.03, vstar_resolution: 0.05, grid_spacing: 0.2}
+training: {panel_length: 0.4, panel_offset: 0.8, safety_margin: 0.03, vstar_resolution: 0.05, grid_spacing: 0.2, goal_features: bilinear, safety_end_inset: 0.0}

@@ -48,13 +48,18 @@ WAYPOINTS = [
 ]
 
 #: Training overrides for a map this size: panels of 0.4 m instead of 0.25 m keep the
-#: basis at about 430 functions for ~170 m of boundary; the V* grid matches the map's
+#: basis at about 440 functions for ~170 m of boundary; the V* grid matches the map's
 #: cells and the fitting grid is coarser than on the 5 m paper map.
 #: A larger source offset (0.8 h = 0.32 m) and a smaller margin (0.03 m/s) than the
 #: paper map's: with 0.4 h the safety rows of this map were infeasible even at 0.01 m/s,
-#: with 0.8 h at 0.1 m/s for some RBF-centre goals, and feasible for all at 0.03 m/s.
+#: with 0.8 h at 0.1 m/s for some goals, and feasible for all at 0.03 m/s.
+#: Bilinear goal features and constraint points on the panel vertices: with the paper's
+#: RBFs the dense check failed by 0.05 m/s between training goals (the interpolated
+#: weights do not follow the goal's own term, which moves the rows by up to 0.2 m/s
+#: across a cell), and with points 2 % in from the vertices by 0.12 m/s at rack corners.
 TRAINING = {'panel_length': 0.4, 'panel_offset': 0.8, 'safety_margin': 0.03,
-            'vstar_resolution': 0.05, 'grid_spacing': 0.2}
+            'vstar_resolution': 0.05, 'grid_spacing': 0.2,
+            'goal_features': 'bilinear', 'safety_end_inset': 0.0}
 
 
 def racks():
@@ -63,7 +68,7 @@ def racks():
 
 
 def _fmt(value):
-    return repr(float(value))
+    return value if isinstance(value, str) else repr(float(value))
 
 
 def workspace_text():
