@@ -216,7 +216,7 @@ def test_unknown_top_level_key(tmp_path):
     data = paper_dict()
     data['boundry'] = data['boundary']
     err = rejected(tmp_path, data, r'^boundry: unknown key \(known: name, robot_radius, '
-                   r'boundary, obstacles, map')
+                   r'inflation, boundary, obstacles, map')
     assert err.key == 'boundry'
 
 
@@ -358,6 +358,59 @@ def test_inflation_by_robot_radius(tmp_path, radius):
     # the raw geometry is unchanged
     assert ws.boundary.equals(raw.boundary)
     assert all(a.equals(b) for a, b in zip(ws.obstacles, raw.obstacles))
+
+
+def turning_angles(ring):
+    """Exterior turning angle at every vertex of a closed ring, radians, shape (V,)."""
+    xy = np.asarray(ring.coords)[:-1]
+    a = np.roll(xy, 1, axis=0) - xy
+    b = np.roll(xy, -1, axis=0) - xy
+    cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    dot = np.einsum('vd,vd->v', a, b)
+    return np.pi - np.abs(np.arctan2(cross, dot))
+
+
+def test_round_inflation_is_conservative_close_and_has_no_sharp_corners(tmp_path):
+    from ahpf_nav_ros.core.workspace import ROUND_SEGMENTS
+
+    r = 0.2
+    ws = load(tmp_path, edited(robot_radius=r, inflation='round'))
+    assert ws.inflation == 'round'
+    free = ws.free_space
+    # conservative: every free point keeps r from the raw obstacles and boundary
+    raw_blocked = shapely.union_all([ws.boundary.exterior] + ws.obstacles)
+    ring_pts = shapely.points(np.concatenate(
+        [np.asarray(free.exterior.coords)] + [np.asarray(i.coords) for i in free.interiors]))
+    dist = shapely.distance(raw_blocked, ring_pts)
+    assert np.all(dist >= r - 1e-9)
+    # close: within the circumscribed polygon's excess of the exact Minkowski offset
+    excess = r * (1 / np.cos(np.pi / (4 * ROUND_SEGMENTS)) - 1)
+    assert np.all(dist <= r + excess + 1e-9)
+    exact = ws.boundary.buffer(-r, quad_segs=256).difference(
+        shapely.union_all(ws.obstacles).buffer(r, quad_segs=256))
+    assert free.difference(exact).area < 1e-9
+    assert exact.difference(free).area < free.length * excess
+    # the corners of the grown obstacles turn by at most 90 / ROUND_SEGMENTS degrees
+    for hole in free.interiors:
+        assert np.max(turning_angles(hole)) <= np.pi / (2 * ROUND_SEGMENTS) + 1e-9
+    # the mitred default has sharp 90-degree corners there
+    mitred = load(tmp_path, edited(robot_radius=r))
+    assert max(np.max(turning_angles(h)) for h in mitred.free_space.interiors) == \
+        pytest.approx(np.pi / 2)
+
+
+def test_inflation_is_recorded_only_when_not_the_default(tmp_path):
+    mitred = load(tmp_path, edited(robot_radius=0.1))
+    assert 'inflation' not in mitred.to_dict()
+    explicit = load(tmp_path, edited(robot_radius=0.1, inflation='mitre'))
+    assert explicit.content_hash() == mitred.content_hash()
+    rounded = load(tmp_path, edited(robot_radius=0.1, inflation='round'))
+    assert rounded.to_dict()['inflation'] == 'round'
+    assert rounded.content_hash() != mitred.content_hash()
+    again = Workspace.from_dict(rounded.to_dict())
+    assert again.free_space.equals(rounded.free_space)
+    rejected(tmp_path, edited(inflation='chamfer'), r"^inflation: must be one of \('mitre', "
+             r"'round'\), got 'chamfer'")
 
 
 def test_too_large_robot_radius(tmp_path):

@@ -17,6 +17,15 @@ The disk robot is handled by inflation: the outer boundary is shrunk and every o
 grown by ``robot_radius`` with mitred joins. A mitred offset contains the round
 (Minkowski) one, so the inflated free space is conservative, and it keeps polygon
 corners as single vertices, which keeps the boundary panels few and regular.
+
+``inflation: round`` rounds the corners instead (``ROUND_SEGMENTS`` edges a quarter
+circle, offset by ``robot_radius / cos(pi / (4 ROUND_SEGMENTS))`` so that the polygon
+circumscribes the true arcs: still conservative, by 4 mm at 0.22 m). A sharp corner of
+the free space asks the field to point into the 90-degree cone between both faces'
+normals at a point where trajectories must turn around the corner; on the warehouse map
+that made the safety rows infeasible for goals in the aisles (the best worst inward
+speed a linear programme could reach was 1e-5 m/s), and with rounded corners it is
+0.11-0.14 m/s.
 """
 
 import hashlib
@@ -36,10 +45,13 @@ from shapely.validation import explain_validity
 from ahpf_nav_ros.core.config import TrainingConfig
 from ahpf_nav_ros.core.errors import WorkspaceError
 
-_TOP_KEYS = ('name', 'robot_radius', 'boundary', 'obstacles', 'map', 'map_options',
+_TOP_KEYS = ('name', 'robot_radius', 'inflation', 'boundary', 'obstacles', 'map', 'map_options',
              'map_source', 'waypoints', 'cost', 'training')
 _WAYPOINT_KEYS = ('id', 'center', 'size')
 _MITRE_LIMIT = 2.0
+#: Edges per quarter circle of a rounded corner (``inflation: round``).
+ROUND_SEGMENTS = 4
+_INFLATION = ('mitre', 'round')
 
 
 def as_points(points):
@@ -182,6 +194,8 @@ class Workspace:
         The waypoint regions.
     robot_radius : float
         Disk-robot radius, metres.
+    inflation : str
+        Corners of the inflated free space: ``'mitre'`` (sharp) or ``'round'``.
     alpha, beta : float
         Cost weights of ``J = int alpha r^2 + beta |u|^2 dt``.
     training : dict, optional
@@ -191,12 +205,15 @@ class Workspace:
     """
 
     def __init__(self, name, boundary, obstacles, waypoints, robot_radius=0.0,
-                 alpha=0.5, beta=0.5, training=None, map_source=None):
+                 alpha=0.5, beta=0.5, training=None, map_source=None, inflation='mitre'):
         self.name = str(name)
         self.boundary = orient(boundary, 1.0)
         self.obstacles = [orient(o, 1.0) for o in obstacles]
         self.waypoints = list(waypoints)
         self.robot_radius = float(robot_radius)
+        if inflation not in _INFLATION:
+            raise WorkspaceError('inflation', f'must be one of {_INFLATION}')
+        self.inflation = inflation
         self.alpha = float(alpha)
         self.beta = float(beta)
         self.training = dict(training or {})
@@ -210,7 +227,12 @@ class Workspace:
         radius = self.robot_radius
         outer = self.boundary
         blocked = unary_union(self.obstacles) if self.obstacles else None
-        if radius > 0:
+        if radius > 0 and self.inflation == 'round':
+            radius /= math.cos(math.pi / (4 * ROUND_SEGMENTS))
+            outer = outer.buffer(-radius, join_style='round', quad_segs=ROUND_SEGMENTS)
+            if blocked is not None:
+                blocked = blocked.buffer(radius, join_style='round', quad_segs=ROUND_SEGMENTS)
+        elif radius > 0:
             outer = outer.buffer(-radius, join_style='mitre', mitre_limit=_MITRE_LIMIT)
             if blocked is not None:
                 blocked = blocked.buffer(radius, join_style='mitre', mitre_limit=_MITRE_LIMIT)
@@ -301,6 +323,9 @@ class Workspace:
         if not isinstance(name, str) or not name:
             raise WorkspaceError('name', 'must be a non-empty string')
         radius = _number(data.get('robot_radius', 0.0), 'robot_radius', non_negative=True)
+        inflation = _or_default(data.get('inflation'), 'mitre')
+        if inflation not in _INFLATION:
+            raise WorkspaceError('inflation', f'must be one of {_INFLATION}, got {inflation!r}')
         cost = _or_default(data.get('cost'), {})
         if not isinstance(cost, dict):
             raise WorkspaceError('cost', 'must be a mapping {alpha, beta}')
@@ -334,7 +359,7 @@ class Workspace:
                     raise WorkspaceError(f'obstacles[{i}]', 'lies entirely outside the boundary')
                 obstacles.append(poly)
         return cls(name, boundary, obstacles, waypoints, robot_radius=radius, alpha=alpha,
-                   beta=beta, training=training, map_source=map_source)
+                   beta=beta, training=training, map_source=map_source, inflation=inflation)
 
     @staticmethod
     def _parse_waypoints(raw):
@@ -458,6 +483,9 @@ class Workspace:
         }
         if self.map_source:
             out['map_source'] = self.map_source
+        if self.inflation != 'mitre':
+            # only when set, so that the content hash of older files stays the same
+            out['inflation'] = self.inflation
         return out
 
     def content_hash(self):
