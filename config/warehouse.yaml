@@ -2,6 +2,7 @@
 # not this file. 20 m x 12 m, three rows of racks split by a cross aisle.
 name: warehouse
 robot_radius: 0.22
+inflation: round       # rounded corners: see scripts/make_warehouse_map.py
 map: warehouse_map.yaml     # Nav2 map_server file, relative to this file
 waypoints:
   - {id: 1, center: [3.0, 1.5], size: [0.4, 0.4]}         # staging area, left dock
@@ -10,6 +11,5 @@ waypoints:
   - {id: 4, center: [14.3, 7.0], size: [0.4, 0.4]}        # second aisle, right block
   - {id: 5, center: [10.0, 5.9], size: [0.4, 0.4]}        # cross aisle, middle row
   - {id: 6, center: [1.0, 6.0], size: [0.4, 0.4]}         # left side aisle
-  - {id: 7, center: [16.5, 10.5], size: [0.4, 0.4]}       # open area, top right
 cost: {alpha: 0.5, beta: 0.5}
-training: {panel_length: 0.4, panel_offset: 0.8, safety_margin: 0.03, vstar_resolution: 0.05, grid_spacing: 0.2, goal_features: bilinear, safety_end_inset: 0.0}
+training: {panel_length: 0.4, panel_offset: 0.8, safety_margin: 0.05, vstar_resolution: 0.05, grid_spacing: 0.2, iterations: 4, goal_features: bilinear, safety_end_inset: 0.0}

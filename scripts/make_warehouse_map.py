@@ -35,8 +35,9 @@ WALL_THICKNESS = 0.15  # m of occupied cells drawn outside the wall's inside fac
 MARGIN = 0.5  # m of map around the boundary
 ROBOT_RADIUS = 0.22  # m
 
-#: (id, centre, size, where): staging docks, aisles, the cross aisle, the side aisle
-#: and the open area in the top right.
+#: (id, centre, size, where): staging docks, aisles, the cross aisle and the side aisle
+#: (six: each waypoint trains for ~10 min on one core, and three rounds of two keep the
+#: example at ~35 min).
 WAYPOINTS = [
     (1, (3.0, 1.5), (0.4, 0.4), 'staging area, left dock'),
     (2, (17.0, 1.5), (0.4, 0.4), 'staging area, right dock'),
@@ -44,22 +45,24 @@ WAYPOINTS = [
     (4, (14.3, 7.0), (0.4, 0.4), 'second aisle, right block'),
     (5, (10.0, 5.9), (0.4, 0.4), 'cross aisle, middle row'),
     (6, (1.0, 6.0), (0.4, 0.4), 'left side aisle'),
-    (7, (16.5, 10.5), (0.4, 0.4), 'open area, top right'),
 ]
 
 #: Training overrides for a map this size: panels of 0.4 m instead of 0.25 m keep the
-#: basis at about 440 functions for ~170 m of boundary; the V* grid matches the map's
-#: cells and the fitting grid is coarser than on the 5 m paper map.
-#: A larger source offset (0.8 h = 0.32 m) and a smaller margin (0.03 m/s) than the
-#: paper map's: with 0.4 h the safety rows of this map were infeasible even at 0.01 m/s,
-#: with 0.8 h at 0.1 m/s for some goals, and feasible for all at 0.03 m/s.
+#: basis at about 520 functions for ~170 m of boundary; the V* grid matches the map's
+#: cells and the fitting grid is coarser than on the 5 m paper map; 4 policy iterations
+#: instead of 6 (the last two gained under 2 % on the first waypoints trained).
+#: A larger source offset (0.8 h = 0.32 m) and a smaller margin (0.05 m/s) than the
+#: paper map's: the field has to cancel an attraction of up to 15 m/s far from the goal.
 #: Bilinear goal features and constraint points on the panel vertices: with the paper's
 #: RBFs the dense check failed by 0.05 m/s between training goals (the interpolated
 #: weights do not follow the goal's own term, which moves the rows by up to 0.2 m/s
 #: across a cell), and with points 2 % in from the vertices by 0.12 m/s at rack corners.
-TRAINING = {'panel_length': 0.4, 'panel_offset': 0.8, 'safety_margin': 0.03,
-            'vstar_resolution': 0.05, 'grid_spacing': 0.2,
+TRAINING = {'panel_length': 0.4, 'panel_offset': 0.8, 'safety_margin': 0.05,
+            'vstar_resolution': 0.05, 'grid_spacing': 0.2, 'iterations': 4,
             'goal_features': 'bilinear', 'safety_end_inset': 0.0}
+#: Rounded inflation corners (see ``ahpf_nav_ros/core/workspace.py``): with the mitred
+#: default the safety rows of every goal in an aisle were infeasible.
+INFLATION = 'round'
 
 
 def racks():
@@ -68,7 +71,7 @@ def racks():
 
 
 def _fmt(value):
-    return value if isinstance(value, str) else repr(float(value))
+    return value if isinstance(value, (str, int)) else repr(float(value))
 
 
 def workspace_text():
@@ -78,6 +81,7 @@ def workspace_text():
         '# not this file. 20 m x 12 m, three rows of racks split by a cross aisle.',
         'name: warehouse',
         f'robot_radius: {_fmt(ROBOT_RADIUS)}',
+        f'inflation: {INFLATION}       # rounded corners: see scripts/make_warehouse_map.py',
         'map: warehouse_map.yaml     # Nav2 map_server file, relative to this file',
         'waypoints:',
     ]
