@@ -425,7 +425,7 @@ def test_rrt_defaults_are_the_paper_protocol():
     assert report.RRT_VERTICES == rrt_star.PAPER_VERTICES == 700
 
 
-def test_cycle_table_beyond_six_waypoints_lists_atsp_and_file_order():
+def test_cycle_table_beyond_five_waypoints_lists_atsp_and_file_order():
     rng = np.random.default_rng(4)
     n = 7
     ids = [3, 5, 7, 9, 11, 13, 15]

@@ -97,8 +97,9 @@ SET_TABLES = {
                   'figure': '1b'},
 }
 
-#: Largest number of waypoints for which every directed Hamiltonian cycle is listed.
-ENUMERATE_MAX_N = 6
+#: Largest number of waypoints for which every directed Hamiltonian cycle is listed
+#: (24 cycles at five; the 120 of six waypoints would fill pages of the report).
+ENUMERATE_MAX_N = 5
 
 COST_KINDS = ('initial', 'final', 'rrt')
 KIND_LABELS = {'initial': 'initial', 'final': 'final', 'rrt': 'RRT*', 'v_star': 'V*',
