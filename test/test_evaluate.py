@@ -418,6 +418,27 @@ def test_paper_reference_data_is_self_consistent():
     assert math.isnan(tables.decrease_pct(0.0, 1.0))
 
 
+def test_git_description_ignores_generated_docs(tmp_path):
+    def git(*args):
+        subprocess.run(['git', '-c', 'user.name=t', '-c', 'user.email=t@example.com', *args],
+                       cwd=tmp_path, check=True, capture_output=True)
+
+    (tmp_path / 'docs').mkdir()
+    (tmp_path / 'code.py').write_text('x = 1\n')
+    (tmp_path / 'docs' / 'results.md').write_text('old\n')
+    git('init', '-q')
+    git('add', '.')
+    git('commit', '-qm', 'first')
+    commit = report.git_description(str(tmp_path))
+    assert commit and not commit.endswith('-dirty')
+    (tmp_path / 'docs' / 'results.md').write_text('regenerated\n')
+    (tmp_path / 'docs' / 'results.md').unlink()
+    assert report.git_description(str(tmp_path)) == commit
+    (tmp_path / 'code.py').write_text('x = 2\n')
+    assert report.git_description(str(tmp_path)) == commit + '-dirty'
+    assert report.git_description(str(tmp_path / 'docs')) == commit + '-dirty'
+
+
 def test_rrt_defaults_are_the_paper_protocol():
     from ahpf_nav_ros.evaluation import rrt_star
 

@@ -408,17 +408,34 @@ def package_versions():
     return out
 
 
-def git_description():
-    """``git describe --always --dirty`` of the source tree, or None."""
-    here = os.path.dirname(os.path.abspath(__file__))
+def _git(args, cwd):
     try:
-        res = subprocess.run(['git', 'describe', '--always', '--dirty'], cwd=here,
-                             capture_output=True, text=True, timeout=10, check=False)
+        res = subprocess.run(['git'] + args, cwd=cwd, capture_output=True, text=True,
+                             timeout=10, check=False)
     except (OSError, subprocess.SubprocessError):
         return None
-    if res.returncode != 0:
+    return res.stdout.strip() if res.returncode == 0 else None
+
+
+def git_description(path=None):
+    """Commit of the source tree (``git describe --always``), ``-dirty`` if changed, or None.
+
+    Changes under ``docs/`` do not count: ``scripts/make_results.sh`` regenerates the
+    report and figures there while it runs, which would mark every report dirty.
+
+    Parameters
+    ----------
+    path : str, optional
+        A directory inside the checkout (default: this package's).
+    """
+    here = path or os.path.dirname(os.path.abspath(__file__))
+    root = _git(['rev-parse', '--show-toplevel'], here)
+    commit = _git(['describe', '--always'], here) if root else None
+    if not commit:
         return None
-    return res.stdout.strip() or None
+    changed = _git(['status', '--porcelain', '--untracked-files=no', '--', '.',
+                    ':(exclude)docs'], root)
+    return commit + '-dirty' if changed else commit
 
 
 def evaluate_directory(directory, *, rrt=True, rrt_trials=RRT_TRIALS,
