@@ -97,11 +97,38 @@ def test_refuses_to_enter_an_obstacle_and_counts_the_collision(harness):
     ws = Workspace.from_yaml(PAPER_WORKSPACE)
     xy = np.array([_pose(m)[:2] for m in odom.snapshot()])
     assert np.all(ws.contains(xy))
-    assert 2.2 < _pose(stopped)[1] < 2.35
+    # stopped against the wall, within one collision_check_step (0.01 m) of it
+    assert 2.339 < _pose(stopped)[1] < 2.35
     # Still pushing: the same contact, not a new collision.
     assert _drive(harness, 'coll', cv.twist(0.0, 1.0, 0.0),
                   lambda: odom.count() > len(xy) + 10)
     assert collisions.last().data == 1
+
+
+def test_a_late_timer_tick_against_a_wall_counts_one_collision(harness):
+    """A stalled tick makes a long step that is refused; the robot stops at the wall, so
+    the normal steps after it do not creep on and count a second collision (they did,
+    and flaked the test above on a loaded machine)."""
+    node = SimNode(context=harness.context, namespace='late', parameter_overrides=[
+        Parameter('workspace_file', value=PAPER_WORKSPACE),
+        Parameter('initial_pose', value=[1.0, 2.26, 0.0]), Parameter('rate_hz', value=50.0)])
+    try:
+        def tick(dt):
+            # the node is not spun: its timer callback runs here, after dt seconds
+            now = node._now()
+            node._cmd, node._cmd_time = (0.0, 1.0, 0.0), now
+            node._last_step = now - dt
+            node._on_timer()
+
+        tick(0.1)        # the 5-period cap: a 0.1 m step toward a wall 0.09 m away
+        assert node.collisions == 1
+        assert 2.339 < node._pose[1] < 2.35
+        for _ in range(20):
+            tick(0.02)
+        assert node.collisions == 1
+        assert node._pose[1] < 2.35
+    finally:
+        node.destroy_node()
 
 
 def test_rejects_an_initial_pose_inside_an_obstacle(harness):

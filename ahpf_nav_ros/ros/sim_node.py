@@ -14,10 +14,14 @@ Publishes
 Each step integrates the body twist exactly over the elapsed time (the SE(2)
 exponential: straight lines and circular arcs). If the step would leave the free space
 of ``workspace_file`` (inflated by its robot radius), checked at points no further apart
-than ``collision_check_step`` along the motion, the robot does not move: it stops, the
-collision is logged and counted. Blocked steps within :data:`CONTACT_RADIUS` of the
-previous blocked one belong to the same collision and are not counted again (a robot
-pushing against a wall creeps up to it in ever smaller accepted steps between refusals).
+than ``collision_check_step`` along the motion, the robot moves to the last free point
+checked and stops there, against the obstacle; the collision is logged and counted, and
+the odometry twist is the mean velocity of the part of the step it made. Blocked steps
+within :data:`CONTACT_RADIUS` of the previous blocked one belong to the same collision
+and are not counted again (a robot pushing against a wall stays within one check step
+of it). Stopping at the contact rather than before the refused step matters: a late
+timer tick makes a long step that is refused early, and the normal steps after it used
+to creep further than the contact radius and count a second collision.
 """
 
 import math
@@ -200,11 +204,14 @@ class SimNode(Node):
             cmd = (0.0, 0.0, 0.0)
         applied = cmd
         if dt > 0.0 and any(cmd):
-            new_pose = integrate_body_twist(self._pose, *cmd, dt)
-            if self._collision_free(cmd, dt):
-                self._pose = new_pose
+            poses, free = self._checked_step(cmd, dt)
+            if free == len(poses):
+                self._pose = poses[-1]
             else:
-                applied = (0.0, 0.0, 0.0)
+                blocked = poses[free].copy()
+                if free:
+                    self._pose = poses[free - 1]
+                applied = tuple(c * free / len(poses) for c in cmd)
                 here = self._pose[:2].copy()
                 new_contact = self._contact is None or math.hypot(
                     *(here - self._contact)) > CONTACT_RADIUS
@@ -213,20 +220,30 @@ class SimNode(Node):
                     self._collisions += 1
                     self._collision_pub.publish(UInt32(data=self._collisions))
                     self.get_logger().error(
-                        f'collision #{self._collisions}: refusing to move from '
-                        f'({self._pose[0]:.3f}, {self._pose[1]:.3f}) to '
-                        f'({new_pose[0]:.3f}, {new_pose[1]:.3f}), outside the free space')
+                        f'collision #{self._collisions}: stopped at '
+                        f'({self._pose[0]:.3f}, {self._pose[1]:.3f}); '
+                        f'({blocked[0]:.3f}, {blocked[1]:.3f}) is outside the free space')
         self._publish_odometry(now, applied)
 
-    def _collision_free(self, cmd, dt):
-        if self._workspace is None:
-            return True
+    def _checked_step(self, cmd, dt):
+        """Poses along one step and how many of them, from the start, are free.
+
+        Returns
+        -------
+        poses : ndarray, shape (n, 3)
+            Evenly spaced in time over ``dt``, the last one at ``dt``.
+        free : int
+            Length of the free prefix of ``poses`` (``n`` when the whole step is free).
+        """
         vx, vy, wz = cmd
+        if self._workspace is None:
+            return integrate_body_twist(self._pose, vx, vy, wz, np.array([dt])), 1
         # Arc length bounds the distance between consecutive check points.
         length = math.hypot(vx, vy) * dt
         n = max(1, math.ceil(length / self._check_step))
         poses = integrate_body_twist(self._pose, vx, vy, wz, dt * np.arange(1, n + 1) / n)
-        return bool(np.all(self._workspace.contains(poses[:, :2])))
+        inside = self._workspace.contains(poses[:, :2])
+        return poses, int(np.argmin(inside)) if not inside.all() else n
 
     def _publish_odometry(self, now, applied):
         msg = Odometry()
