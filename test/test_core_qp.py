@@ -9,7 +9,7 @@ import pytest
 from ahpf_nav_ros.core.policy import RbfGoalFeatures
 from ahpf_nav_ros.core.qp import (GoalBlock, solve_ldp, solve_lsi, solve_per_goal,
                                   solve_policy_qp)
-from ahpf_nav_ros.core.safety import (constraint_fractions, dense_check, initial_policy,
+from ahpf_nav_ros.core.safety import (constraint_points, dense_check, initial_policy,
                                       normalised_rows)
 
 # osqp 1.1 warns on every solve that a default will change; not ours to fix here
@@ -139,7 +139,7 @@ def safety_blocks(paper_workspace, paper_config, paper_basis):
     panels, basis = paper_basis
     wp = paper_workspace.waypoint(1)
     features = RbfGoalFeatures.for_region(wp, paper_config.rbf_grid, paper_config.rbf_overlap)
-    points, normals = panels.sample(constraint_fractions(paper_config.safety_points_per_panel))
+    points, normals = constraint_points(panels, paper_config)
     goals = features.centers[[0, 4, 8]]
     S = features(goals)
     blocks = []

@@ -17,7 +17,7 @@ import pytest
 import shapely
 
 from ahpf_nav_ros.core.rollout import CONVERGED, rollout_policy
-from ahpf_nav_ros.core.safety import (constraint_fractions, dense_check, region_goal_grid,
+from ahpf_nav_ros.core.safety import (constraint_points, dense_check, region_goal_grid,
                                       safety_rows)
 
 SPACING = 0.002   # metres between independent boundary samples
@@ -118,7 +118,7 @@ def test_initial_policy_satisfies_its_own_safety_rows(paper_workspace, paper_con
     points, with the configured margin: checks the QP and the field agree."""
     panels, basis = paper_basis
     policy, info = paper_initial[wid]
-    points, normals = panels.sample(constraint_fractions(paper_config.safety_points_per_panel))
+    points, normals = constraint_points(panels, paper_config)
     centres = policy.features.centers
     margins = np.asarray(info['margins'])
     assert np.all(margins >= paper_config.safety_margin)

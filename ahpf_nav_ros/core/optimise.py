@@ -30,7 +30,7 @@ import numpy as np
 from ahpf_nav_ros.core.optimum import optimal_cost_field
 from ahpf_nav_ros.core.policy import FatasPolicy
 from ahpf_nav_ros.core.rollout import rollout_policy
-from ahpf_nav_ros.core.safety import (constraint_fractions, dense_margins,
+from ahpf_nav_ros.core.safety import (constraint_points, dense_margins,
                                       normalised_rows, region_goal_grid, solve_with_cuts)
 
 
@@ -183,8 +183,7 @@ class _Context:
                           replace=False)
         self.starts_inner = inner[pick]
         self.grid = inner
-        self.points, self.normals = panels.sample(
-            constraint_fractions(config.safety_points_per_panel, config.safety_end_inset))
+        self.points, self.normals = constraint_points(panels, config)
         self.margins = None
         self.designs = [design_matrix(self.basis, self.grid, g) for g in self.goals]
         self.base = [-(self.grid - g) for g in self.goals]

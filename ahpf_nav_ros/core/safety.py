@@ -36,6 +36,19 @@ def constraint_fractions(count, inset=0.02):
     return inset + (1.0 - 2.0 * inset) * np.linspace(0.0, 1.0, count)
 
 
+def constraint_points(panels, config):
+    """The constraint points of a training config on the boundary panels.
+
+    Returns
+    -------
+    points, normals : ndarray, shape (R, 2)
+        ``safety_points_per_panel`` per panel, ``safety_end_inset`` from the ends;
+        inward normals.
+    """
+    return panels.sample(constraint_fractions(config.safety_points_per_panel,
+                                              config.safety_end_inset))
+
+
 def safety_rows(basis, points, normals, goal, margin):
     """Linear safety rows ``A y >= b`` for one goal.
 
@@ -316,8 +329,7 @@ def initial_policy(basis, panels, waypoint, config, log=None):
     """
     t0 = time.perf_counter()
     features = goal_features_for(waypoint, config)
-    points, normals = panels.sample(constraint_fractions(config.safety_points_per_panel,
-                                                         config.safety_end_inset))
+    points, normals = constraint_points(panels, config)
     margins = np.full(len(features.centers), config.safety_margin)
     W, constraints, rounds = solve_with_cuts(basis, features, panels, waypoint, config,
                                              points, normals, margins, log=log)

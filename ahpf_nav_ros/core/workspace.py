@@ -212,7 +212,7 @@ class Workspace:
         self.waypoints = list(waypoints)
         self.robot_radius = float(robot_radius)
         if inflation not in _INFLATION:
-            raise WorkspaceError('inflation', f'must be one of {_INFLATION}')
+            raise WorkspaceError('inflation', f'must be one of {_INFLATION}, got {inflation!r}')
         self.inflation = inflation
         self.alpha = float(alpha)
         self.beta = float(beta)
@@ -227,15 +227,15 @@ class Workspace:
         radius = self.robot_radius
         outer = self.boundary
         blocked = unary_union(self.obstacles) if self.obstacles else None
-        if radius > 0 and self.inflation == 'round':
-            radius /= math.cos(math.pi / (4 * ROUND_SEGMENTS))
-            outer = outer.buffer(-radius, join_style='round', quad_segs=ROUND_SEGMENTS)
+        if radius > 0:
+            if self.inflation == 'round':
+                radius /= math.cos(math.pi / (4 * ROUND_SEGMENTS))
+                style = {'join_style': 'round', 'quad_segs': ROUND_SEGMENTS}
+            else:
+                style = {'join_style': 'mitre', 'mitre_limit': _MITRE_LIMIT}
+            outer = outer.buffer(-radius, **style)
             if blocked is not None:
-                blocked = blocked.buffer(radius, join_style='round', quad_segs=ROUND_SEGMENTS)
-        elif radius > 0:
-            outer = outer.buffer(-radius, join_style='mitre', mitre_limit=_MITRE_LIMIT)
-            if blocked is not None:
-                blocked = blocked.buffer(radius, join_style='mitre', mitre_limit=_MITRE_LIMIT)
+                blocked = blocked.buffer(radius, **style)
         free = outer.difference(blocked) if blocked is not None else outer
         # Snap away slivers that boolean operations leave at touching edges.
         free = free.buffer(0)
@@ -324,8 +324,6 @@ class Workspace:
             raise WorkspaceError('name', 'must be a non-empty string')
         radius = _number(data.get('robot_radius', 0.0), 'robot_radius', non_negative=True)
         inflation = _or_default(data.get('inflation'), 'mitre')
-        if inflation not in _INFLATION:
-            raise WorkspaceError('inflation', f'must be one of {_INFLATION}, got {inflation!r}')
         cost = _or_default(data.get('cost'), {})
         if not isinstance(cost, dict):
             raise WorkspaceError('cost', 'must be a mapping {alpha, beta}')
