@@ -25,7 +25,7 @@ the free space asks the field to point into the 90-degree cone between both face
 normals at a point where trajectories must turn around the corner; on the warehouse map
 that made the safety rows infeasible for goals in the aisles (the best worst inward
 speed a linear programme could reach was 1e-5 m/s), and with rounded corners it is
-0.11-0.14 m/s.
+0.11-0.17 m/s for the goals of waypoints 3, 4 and 5.
 """
 
 import hashlib
