@@ -265,7 +265,7 @@ def test_stale_odometry_stops_the_robot(holo, policy):
 def test_watchdog_stops_the_robot_when_odometry_stops(harness, trained_policy_dir,  # noqa: F811
                                                       policy):
     wd = PlannerIO(harness, 'wd', trained_policy_dir, control_rate_hz=5.0)
-    _moving(wd, policy)
+    _driven_by_timer(wd, policy)
     start = wd.cmd.count()
     # No more odometry: the timer finds the pose stale and stops the robot.
     k, stop = wd.cmd.wait_for(_is_zero, start=start)
@@ -274,7 +274,18 @@ def test_watchdog_stops_the_robot_when_odometry_stops(harness, trained_policy_di
     # odom_timeout_s before), and fresh odometry drives again.
     assert wd.cmd.wait_for(lambda m: True, start=wd.cmd.count() + 1)[1] is not None
     assert all(_is_zero(c) for c in wd.cmd.snapshot()[k:])
-    _moving(wd, policy, wid=2)
+    _driven_by_timer(wd, policy, wid=2)
+
+
+def _driven_by_timer(io, policy, wid=4, pose=(1.3, 0.6, 0.0)):
+    """:func:`_moving` for a planner whose timer runs fast: the first command after the
+    odometry may come from a tick that ran before the odometry was taken in (a stale
+    stop, as in CI once), so wait for the first driving command after it instead."""
+    io.send_goal(*_centre(policy, wid))
+    start = io.cmd.count()
+    io.odom_pub.publish(io.odom(*pose))
+    _, cmd = io.cmd.wait_for(lambda m: _speed(m) > 0.0, start=start)
+    assert cmd is not None
 
 
 def test_odometry_in_another_frame_is_ignored(holo, policy):
