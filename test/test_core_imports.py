@@ -112,3 +112,19 @@ def test_core_sources_have_no_forbidden_import_statements():
                 if any(isinstance(a, str) and is_forbidden(a) for a in args):
                     found.append(f'{os.path.relpath(path, REPO)}:{node.lineno}: {args}')
     assert not found, 'forbidden imports in core:\n' + '\n'.join(found)
+
+
+def test_public_api_is_importable_from_core():
+    """README's promise: ``from ahpf_nav_ros.core import PolicySet, Workspace``."""
+    code = ('from ahpf_nav_ros.core import PolicySet, Workspace, TrainingConfig\n'
+            'import ahpf_nav_ros.core as core\n'
+            'assert PolicySet.__module__ == "ahpf_nav_ros.core.policy_set"\n'
+            'assert Workspace.__module__ == "ahpf_nav_ros.core.workspace"\n'
+            'assert set(core.__all__) <= set(dir(core))\n'
+            'try:\n'
+            '    core.NoSuchThing\n'
+            'except AttributeError:\n'
+            '    pass\n'
+            'else:\n'
+            '    raise SystemExit("missing AttributeError")\n')
+    subprocess.run([sys.executable, '-c', code], check=True)

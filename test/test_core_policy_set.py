@@ -139,7 +139,7 @@ def test_missing_files_are_refused(policy_copy, tmp_path):
         PolicySet.load(policy_copy)
 
 
-@pytest.mark.parametrize('version', [99, 0, '1', None])
+@pytest.mark.parametrize('version', [99, 0, '1', None, True])
 def test_bad_schema_version_is_refused(policy_copy, version):
     manifest = read_json(policy_copy / MANIFEST)
     if version is None:
@@ -148,7 +148,7 @@ def test_bad_schema_version_is_refused(policy_copy, version):
         manifest['schema_version'] = version
     write_json(policy_copy / MANIFEST, manifest)
     with pytest.raises(PolicyError, match=rf'schema_version {version!r} is not supported '
-                       rf'\(expected {SCHEMA_VERSION}\)'):
+                       r'\(supported: 1, 2\)'):
         PolicySet.load(policy_copy)
 
 
@@ -234,3 +234,34 @@ def test_first_run_logged_training(paper_policy_dir):
         assert not any(line == f'[waypoint {wid}] up to date, reused' for line in lines)
         assert any(line.startswith(f'[waypoint {wid}] done in') and '(passed)' in line
                    for line in lines)
+
+
+# ---------------------------------------------------------------- failed waypoints
+
+def test_a_failed_waypoint_loads_as_unavailable(policy_copy):
+    manifest = read_json(policy_copy / MANIFEST)
+    entry = next(e for e in manifest['waypoints'] if e['id'] == 3)
+    for key in ('file', 'sha256', 'initial_file', 'initial_sha256'):
+        entry.pop(key)
+    entry.update(status='failed', error='safety rows infeasible for goal (1.0, 4.0)')
+    os.unlink(policy_copy / 'waypoint_3.npz')
+    write_json(policy_copy / MANIFEST, manifest)
+    ps = PolicySet.load(policy_copy)
+    assert ps.waypoint_ids == [1, 2, 4]
+    assert ps.failed == {3: 'safety rows infeasible for goal (1.0, 4.0)'}
+    assert not ps.available(3) and ps.available(1)
+    assert ps.unavailable_reason(1) is None
+    assert ps.waypoint_for([1.0, 4.0]) == 3          # the region is still known
+    with pytest.raises(ValueError, match=r'waypoint 3 failed training: safety rows'):
+        ps.velocity([2.0, 2.0], [1.0, 4.0])
+    with pytest.raises(KeyError, match='waypoint 3 failed training'):
+        ps.policy(3)
+    assert ps.velocity([2.0, 2.0], [4.0, 1.0]).shape == (2,)
+
+
+def test_schema_version_1_directories_still_load(policy_copy):
+    manifest = read_json(policy_copy / MANIFEST)
+    assert manifest['schema_version'] == SCHEMA_VERSION == 2
+    manifest['schema_version'] = 1
+    write_json(policy_copy / MANIFEST, manifest)
+    assert PolicySet.load(policy_copy).waypoint_ids == [1, 2, 3, 4]

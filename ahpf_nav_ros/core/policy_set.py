@@ -20,8 +20,13 @@ from ahpf_nav_ros.core.errors import PolicyError, WorkspaceError
 from ahpf_nav_ros.core.policy import FatasPolicy
 from ahpf_nav_ros.core.workspace import Workspace, as_points
 
-SCHEMA_VERSION = 1
+#: Written by this version. 2 adds failed waypoints (``status: failed``) and the speed law;
+#: version 1 directories (every waypoint trained) still load.
+SCHEMA_VERSION = 2
+SUPPORTED_SCHEMA_VERSIONS = (1, 2)
 MANIFEST = 'manifest.json'
+#: ``status`` of a manifest waypoint entry whose training found no safe policy.
+FAILED = 'failed'
 
 
 def waypoint_file(wid, initial=False):
@@ -82,9 +87,9 @@ def read_manifest(directory):
     if not isinstance(manifest, dict):
         raise PolicyError(f'{path}: the manifest must be a JSON object')
     version = manifest.get('schema_version')
-    if version != SCHEMA_VERSION:
+    if isinstance(version, bool) or version not in SUPPORTED_SCHEMA_VERSIONS:
         raise PolicyError(f'{path}: schema_version {version!r} is not supported '
-                          f'(expected {SCHEMA_VERSION})')
+                          f'(supported: {", ".join(map(str, SUPPORTED_SCHEMA_VERSIONS))})')
     return manifest
 
 
@@ -115,23 +120,41 @@ class PolicySet:
     ----------
     workspace : Workspace
     policies : dict of int -> FatasPolicy
+        Trained waypoints only.
     manifest : dict, optional
+    failed : dict of int -> str, optional
+        Waypoints whose training found no safe policy, with the one-line reason.
     """
 
-    def __init__(self, workspace, policies, manifest=None):
+    def __init__(self, workspace, policies, manifest=None, failed=None):
         self.workspace = workspace
         self.policies = dict(policies)
         self.manifest = manifest or {}
+        self.failed = dict(failed or {})
         self._cache_goal = None
         self._cache = None
 
     @property
     def waypoint_ids(self):
-        """Waypoint ids in workspace order."""
+        """Ids of the trained (usable) waypoints, in workspace order."""
         return [wid for wid in self.workspace.waypoint_ids if wid in self.policies]
 
+    def available(self, wid):
+        """Whether waypoint ``wid`` has a trained policy."""
+        return wid in self.policies
+
+    def unavailable_reason(self, wid):
+        """Why waypoint ``wid`` cannot be driven to, or None if it can."""
+        if wid in self.policies:
+            return None
+        if wid in self.failed:
+            return f'waypoint {wid} failed training: {self.failed[wid]}'
+        return f'waypoint {wid} has no policy in this directory'
+
     def policy(self, wid):
-        """The policy of waypoint ``wid``."""
+        """The policy of waypoint ``wid``; KeyError (with the reason) if it has none."""
+        if wid not in self.policies:
+            raise KeyError(self.unavailable_reason(wid))
         return self.policies[wid]
 
     def waypoint_for(self, goal):
@@ -155,13 +178,16 @@ class PolicySet:
         Raises
         ------
         ValueError
-            If the goal lies in no waypoint region.
+            If the goal lies in no waypoint region, or in the region of a waypoint that
+            failed training.
         """
         goal = np.asarray(goal, dtype=float)
         if self._cache_goal is None or not np.array_equal(goal, self._cache_goal):
             wid = self.waypoint_for(goal)
-            if wid is None or wid not in self.policies:
+            if wid is None:
                 raise ValueError(f'goal {goal.tolist()} lies in no waypoint region')
+            if wid not in self.policies:
+                raise ValueError(f'goal {goal.tolist()}: {self.unavailable_reason(wid)}')
             policy = self.policies[wid]
             goals = goal.reshape(1, 2).copy()
             self._cache = (policy, goals, np.ascontiguousarray(policy.weights(goals)))
@@ -182,8 +208,10 @@ class PolicySet:
         Returns
         -------
         ids : list of int
+            Every waypoint of the workspace, failed ones included.
         costs : ndarray, shape (n, n)
-            Row = start, column = goal; NaN on the diagonal.
+            Row = start, column = goal; NaN on the diagonal, where a transition did not
+            converge, and in the rows and columns of failed waypoints.
         """
         table = self.manifest.get('transition_costs', {})
         if kind not in table:
@@ -217,16 +245,19 @@ class PolicySet:
         entries = manifest.get('waypoints')
         if not isinstance(entries, list) or not entries:
             raise PolicyError(f'{directory}: the manifest lists no waypoint policies')
-        policies = {}
+        policies, failed = {}, {}
         for entry in entries:
-            wid = entry.get('id')
+            wid = entry.get('id') if isinstance(entry, dict) else None
             if wid not in workspace.waypoint_ids:
                 raise PolicyError(f'{directory}: policy for waypoint {wid!r}, which the '
                                   'workspace does not have')
+            if entry.get('status') == FAILED:
+                failed[wid] = str(entry.get('error') or 'no safe policy was found')
+                continue
             policy = load_policy_file(os.path.join(directory, str(entry.get('file'))),
                                       entry.get('sha256'))
             policies[wid] = policy
         sizes = {len(p.basis) for p in policies.values()}
-        if len(sizes) != 1:
+        if len(sizes) > 1:
             raise PolicyError(f'{directory}: the waypoint policies use different bases')
-        return cls(workspace, policies, manifest)
+        return cls(workspace, policies, manifest, failed)
