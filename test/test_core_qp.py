@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from ahpf_nav_ros.core.policy import RbfGoalFeatures
-from ahpf_nav_ros.core.qp import (GoalBlock, solve_ldp, solve_lsi, solve_per_goal,
-                                  solve_policy_qp)
+from ahpf_nav_ros.core.qp import (GoalBlock, InfeasibleError, solve_ldp, solve_ldp_daqp,
+                                  solve_lsi, solve_per_goal, solve_policy_qp)
 from ahpf_nav_ros.core.safety import (constraint_points, dense_check, initial_policy,
                                       normalised_rows)
 
@@ -91,6 +91,38 @@ def test_ldp_reports_infeasible_problems():
         solve_ldp(G, h)
     with pytest.raises(RuntimeError, match='infeasible'):
         solve_lsi(rng.normal(size=(8, 5)), rng.normal(size=8), 1e-3, G, h)
+
+
+def test_infeasibility_comes_with_a_farkas_certificate():
+    """The certificate names the conflicting rows: u >= 0, G^T u = 0, h . u > 0."""
+    rng = np.random.default_rng(9)
+    g = rng.normal(size=5)
+    G = np.vstack([rng.normal(size=(12, 5)), g, -g])
+    h = np.concatenate([rng.normal(size=12) - 3.0, [1.0, 1.0]])
+    for solve in (solve_ldp, solve_ldp_daqp):
+        with pytest.raises(InfeasibleError) as info:
+            solve(G, h)
+        u = info.value.certificate
+        assert u.shape == (14,) and np.all(u >= 0) and u.sum() == pytest.approx(1.0)
+        np.testing.assert_allclose(G.T @ u, 0.0, atol=1e-9)
+        assert h @ u > 0
+        # the two contradicting rows carry it
+        assert set(np.flatnonzero(u > 1e-6)) == {12, 13}
+
+
+@pytest.mark.parametrize('seed', range(6))
+def test_daqp_is_exact_on_random_problems(seed):
+    rng = np.random.default_rng(300 + seed)
+    n, rows = int(rng.integers(3, 15)), int(rng.integers(5, 60))
+    G, h = feasible_problem(rng, n, rows)
+    x_ref, _ = solve_ldp(G, h)
+    x, duals, _ = solve_ldp_daqp(G, h)
+    np.testing.assert_allclose(x, x_ref, rtol=0, atol=1e-10 * max(1, np.linalg.norm(x_ref)))
+    assert duals.shape == (rows,)
+    B, c = rng.normal(size=(20, n)), rng.normal(size=20) * 3.0
+    x_ref, _ = solve_lsi(B, c, 1e-3, G, h)
+    x, _ = solve_lsi(B, c, 1e-3, G, h, solver='daqp')
+    np.testing.assert_allclose(x, x_ref, rtol=0, atol=1e-9 * max(1, np.linalg.norm(x_ref)))
 
 
 @pytest.mark.parametrize('min_norm', [True, False])
@@ -176,6 +208,26 @@ def test_per_goal_nnls_matches_osqp_on_real_safety_blocks(safety_blocks):
     assert ref.worst_row_margin > -1e-4
     for blk, s in zip(blocks, S):
         assert np.min(blk.A @ (exact.W_free.T @ s) - blk.b) > -1e-9
+
+
+def test_daqp_warm_started_matches_nnls_on_real_safety_blocks(safety_blocks):
+    """Warm-started from the neighbouring goal's multipliers: same answers, fewer
+    iterations (the active sets of neighbouring goals mostly agree)."""
+    blocks, S = safety_blocks
+    exact = solve_per_goal(blocks, S, solver='nnls')
+    cold = [solve_ldp_daqp(blk.A, blk.b) for blk in blocks]
+    warm = [cold[0]] + [solve_ldp_daqp(blk.A, blk.b, cold[j][1])
+                        for j, blk in enumerate(blocks[1:])]
+    for j, blk in enumerate(blocks):
+        y_ref = exact.W_free.T @ S[j]
+        for x, _, _ in (cold[j], warm[j]):
+            np.testing.assert_allclose(x, y_ref, rtol=0, atol=1e-10 * np.linalg.norm(y_ref))
+            assert np.min(blk.A @ x - blk.b) > -1e-10
+    assert sum(w[2] for w in warm[1:]) < sum(c[2] for c in cold[1:])
+    fast = solve_per_goal(blocks, S, solver='daqp')
+    np.testing.assert_allclose(fast.W_free, exact.W_free, rtol=0,
+                               atol=1e-10 * np.abs(exact.W_free).max())
+    assert len(fast.duals) == len(blocks)
 
 
 def test_initial_policy_with_the_osqp_solver_option(paper_workspace, paper_config,

@@ -131,6 +131,11 @@ def test_rollout_policy_uses_the_config_tolerance():
     policy = FatasPolicy.from_free_weights(basis, features,
                                            np.zeros((len(features), len(basis))))
     res = rollout_policy(policy, ws, [[2.0, 0.0]], [0.0, 0.0], config)
-    r_final = np.linalg.norm(res.final[0])
-    assert 1e-2 * np.exp(-0.06) < r_final < 1e-2
+    finer = rollout_policy(policy, ws, [[2.0, 0.0]], [0.0, 0.0], ws.training_config)
+    assert ws.training_config.rollout_tolerance == 1e-3
+    assert np.linalg.norm(res.final[0]) < 1e-2
+    assert np.linalg.norm(finer.final[0]) < 1e-3
+    # adaptive steps: the coarser tolerance ends earlier, at the same cost (exact tail)
+    assert res.steps[0] < finer.steps[0]
     assert res.cost[0] == pytest.approx(2.0, rel=1e-3)
+    assert finer.cost[0] == pytest.approx(2.0, rel=1e-3)

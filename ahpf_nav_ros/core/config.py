@@ -44,8 +44,9 @@ class TrainingConfig:
     dense_goal_grid : int
         Dense safety check: goals per axis over each region.
     qp_solver : str
-        Per-goal QP solver: ``'nnls'`` (Lawson-Hanson least-distance programme, exact)
-        or ``'osqp'``.
+        Per-goal QP solver: ``'daqp'`` (dual active set, warm-started, exact to
+        round-off; default), ``'nnls'`` (Lawson-Hanson least-distance programme, exact,
+        the reference) or ``'osqp'`` (approximate). See :mod:`.qp`.
     cutting_plane_rounds : int
         How often the initial QP is re-solved with the dense check's violations added.
     ridge : float
@@ -54,10 +55,18 @@ class TrainingConfig:
         Simulated time after which a rollout counts as timed out, s.
     rollout_max_step : float
         Largest distance a rollout moves in one step, m.
-    rollout_max_dt : float
-        Largest rollout time step, s.
+    rollout_atol : float
+        Local error tolerance of a rollout step on the position, m.
+    rollout_rtol : float
+        Local error tolerance of a rollout step on the accumulated cost (relative).
+    rollout_max_steps : int
+        Steps after which a rollout counts as timed out.
     rollout_tolerance : float
         Distance to the goal at which a rollout stops and the exact tail is added, m.
+    speed_law : str
+        ``'paper'`` (the field ``u`` of eq. 5) or ``'optimal'`` (``u``'s direction at
+        the optimal speed ``sqrt(alpha / beta) r``); recorded in the policy files and
+        used by training, evaluation and the nodes alike.
     method : str
         Policy improvement: ``'qp'`` (exact constrained least squares), ``'pgd'`` (the
         paper's projected gradient descent) or ``'initial'`` (no optimisation).
@@ -103,13 +112,16 @@ class TrainingConfig:
     safety_margin: float = 0.1
     dense_factor: int = 10
     dense_goal_grid: int = 5
-    qp_solver: str = 'nnls'
+    qp_solver: str = 'daqp'
     cutting_plane_rounds: int = 8
     ridge: float = 1e-6
     rollout_max_time: float = 60.0
-    rollout_max_step: float = 0.02
-    rollout_max_dt: float = 0.05
+    rollout_max_step: float = 0.1
+    rollout_atol: float = 1e-5
+    rollout_rtol: float = 1e-5
+    rollout_max_steps: int = 20000
     rollout_tolerance: float = 1e-3
+    speed_law: str = 'paper'
     method: str = 'qp'
     warm_start: str = 'min_norm'
     iterations: int = 6
@@ -165,13 +177,15 @@ class TrainingConfig:
     def validate(self, key='training'):
         """Check ranges; raise :class:`WorkspaceError` naming the field."""
         choices = {'basis_kind': ('panel', 'point'), 'method': ('qp', 'pgd', 'initial'),
-                   'warm_start': ('eikonal', 'min_norm'), 'qp_solver': ('nnls', 'osqp'),
+                   'warm_start': ('eikonal', 'min_norm'), 'qp_solver': ('daqp', 'nnls', 'osqp'),
+                   'speed_law': ('paper', 'optimal'),
                    'goal_features': ('rbf', 'bilinear')}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise WorkspaceError(f'{key}.{name}', f'must be one of {allowed}')
         positive = ('panel_length', 'panel_offset', 'safety_margin', 'rollout_max_time',
-                    'rollout_max_step', 'rollout_max_dt', 'rollout_tolerance', 'speed_cap',
+                    'rollout_max_step', 'rollout_atol', 'rollout_rtol', 'rollout_tolerance',
+                    'speed_cap',
                     'grid_spacing', 'vstar_resolution', 'pgd_eps')
         for name in positive:
             if not getattr(self, name) > 0:
@@ -189,7 +203,7 @@ class TrainingConfig:
             raise WorkspaceError(f'{key}.ridge', 'must be non-negative')
         minimum = {'rbf_grid': 1, 'safety_points_per_panel': 2, 'dense_factor': 1,
                    'dense_goal_grid': 2,
-                   'cutting_plane_rounds': 0, 'iterations': 0,
+                   'cutting_plane_rounds': 0, 'iterations': 0, 'rollout_max_steps': 1,
                    'boundary_starts': 4, 'pgd_steps_per_refresh': 1,
                    'pgd_projection_sweeps': 1, 'pgd_batch': 1}
         for name, low in minimum.items():

@@ -1,20 +1,82 @@
-"""Compiled (numba) kernels of the field ``u(p; p_d)``.
+"""Compiled (numba) kernels of the field ``u(p; p_d)`` and of closed-loop rollouts.
 
-The plain-numpy references are :meth:`HarmonicBasis.gradient` and
-:meth:`FatasPolicy.velocity_reference`; the tests compare the two.
+The plain-numpy references are :meth:`HarmonicBasis.gradient`,
+:meth:`FatasPolicy.velocity_reference` and :func:`ahpf_nav_ros.core.rollout.rollout`; the
+tests compare each pair.
+
+Speed laws (``law``): ``LAW_PAPER`` is the paper's ``u`` itself; ``LAW_OPTIMAL`` keeps its
+direction and sets the speed to ``sqrt(alpha / beta) r``, the speed of the optimal
+controller at distance ``r`` from the goal (docs/method.md). A positive rescaling keeps
+every streamline and the sign of every inward speed ``n . u``, so it does not touch
+safety.
 """
 
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from ahpf_nav_ros.core.basis import PANEL
+
+LAW_PAPER = 0
+LAW_OPTIMAL = 1
+#: Codes of the speed laws in policy files.
+LAW_CODES = {'paper': LAW_PAPER, 'optimal': LAW_OPTIMAL}
+
+
+@njit(cache=True, nogil=True)
+def _harmonic_sum(px, py, w_row, anchors, tangents, normals, lengths, kind):
+    """``sum_k w_k grad phi_k(p)`` at one point; returns ``(sx, sy)``."""
+    sx = 0.0
+    sy = 0.0
+    for k in range(anchors.shape[0]):
+        w = w_row[k]
+        if w == 0.0:
+            continue
+        rx = px - anchors[k, 0]
+        ry = py - anchors[k, 1]
+        if kind == PANEL:
+            tx = tangents[k, 0]
+            ty = tangents[k, 1]
+            nx = normals[k, 0]
+            ny = normals[k, 1]
+            x = rx * tx + ry * ty
+            y = rx * nx + ry * ny
+            length = lengths[k]
+            xl = x - length
+            y2 = y * y
+            gx = math.log((x * x + y2) / (xl * xl + y2)) / (2.0 * length)
+            gy = math.atan2(y * length, x * xl + y2) / length
+            sx += w * (gx * tx + gy * nx)
+            sy += w * (gx * ty + gy * ny)
+        else:
+            d2 = rx * rx + ry * ry
+            sx += w * rx / d2
+            sy += w * ry / d2
+    return sx, sy
+
+
+@njit(cache=True, nogil=True)
+def _velocity(px, py, gx, gy, w_row, anchors, tangents, normals, lengths, kind, law, gain):
+    """The field at one point for one goal; ``gain = sqrt(alpha / beta)`` (optimal law)."""
+    dx = px - gx
+    dy = py - gy
+    r2 = dx * dx + dy * dy
+    sx, sy = _harmonic_sum(px, py, w_row, anchors, tangents, normals, lengths, kind)
+    ux = -dx - r2 * sx
+    uy = -dy - r2 * sy
+    if law == LAW_OPTIMAL:
+        speed = math.sqrt(ux * ux + uy * uy)
+        if speed > 0.0:
+            scale = gain * math.sqrt(r2) / speed
+            ux *= scale
+            uy *= scale
+    return ux, uy
 
 
 @njit(cache=True, nogil=True)
 def field_kernel(points, goal_index, goals, weights, anchors, tangents, normals, lengths,
-                 kind, out):
+                 kind, out, law=LAW_PAPER, gain=1.0):
     """Evaluate ``u = -(p - p_d) - r^2 sum_k w_k grad phi_k(p)`` for many points.
 
     Parameters
@@ -37,22 +99,41 @@ def field_kernel(points, goal_index, goals, weights, anchors, tangents, normals,
         ``PANEL`` or ``POINT``.
     out : ndarray, shape (N, 2)
         Velocities, m/s (written).
+    law : int
+        ``LAW_PAPER`` or ``LAW_OPTIMAL``.
+    gain : float
+        ``sqrt(alpha / beta)``, 1/s (only used by ``LAW_OPTIMAL``).
     """
-    n_points = points.shape[0]
-    n_basis = anchors.shape[0]
-    for i in range(n_points):
+    for i in range(points.shape[0]):
         g = goal_index[i]
+        ux, uy = _velocity(points[i, 0], points[i, 1], goals[g, 0], goals[g, 1], weights[g],
+                           anchors, tangents, normals, lengths, kind, law, gain)
+        out[i, 0] = ux
+        out[i, 1] = uy
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def normal_derivative_kernel(points, directions, anchors, tangents, normals, lengths, kind,
+                             out):
+    """Directional derivatives ``d . grad phi_k(z)`` of every basis function at many points.
+
+    Parameters
+    ----------
+    points : ndarray, shape (R, 2)
+        Positions, metres.
+    directions : ndarray, shape (R, 2)
+        Unit direction per point (the boundary's inward normal).
+    anchors, tangents, normals, lengths, kind
+        The basis, as in :func:`field_kernel`.
+    out : ndarray, shape (R, K)
+        Written, 1/m.
+    """
+    for i in prange(points.shape[0]):
         px = points[i, 0]
         py = points[i, 1]
-        dx = px - goals[g, 0]
-        dy = py - goals[g, 1]
-        r2 = dx * dx + dy * dy
-        sx = 0.0
-        sy = 0.0
-        for k in range(n_basis):
-            w = weights[g, k]
-            if w == 0.0:
-                continue
+        dx = directions[i, 0]
+        dy = directions[i, 1]
+        for k in range(anchors.shape[0]):
             rx = px - anchors[k, 0]
             ry = py - anchors[k, 1]
             if kind == PANEL:
@@ -67,14 +148,225 @@ def field_kernel(points, goal_index, goals, weights, anchors, tangents, normals,
                 y2 = y * y
                 gx = math.log((x * x + y2) / (xl * xl + y2)) / (2.0 * length)
                 gy = math.atan2(y * length, x * xl + y2) / length
-                sx += w * (gx * tx + gy * nx)
-                sy += w * (gx * ty + gy * ny)
+                out[i, k] = dx * (gx * tx + gy * nx) + dy * (gx * ty + gy * ny)
             else:
                 d2 = rx * rx + ry * ry
-                sx += w * rx / d2
-                sy += w * ry / d2
-        out[i, 0] = -dx - r2 * sx
-        out[i, 1] = -dy - r2 * sy
+                out[i, k] = (dx * rx + dy * ry) / d2
+
+
+@njit(cache=True, nogil=True)
+def _inside(px, py, edges):
+    """Even-odd point-in-polygon test over all ring edges ``(E, 4)``: ``x0 y0 x1 y1``."""
+    inside = False
+    for e in range(edges.shape[0]):
+        x0 = edges[e, 0]
+        y0 = edges[e, 1]
+        x1 = edges[e, 2]
+        y1 = edges[e, 3]
+        if (y0 > py) != (y1 > py):
+            xc = x0 + (py - y0) * (x1 - x0) / (y1 - y0)
+            if px < xc:
+                inside = not inside
+    return inside
+
+
+# Dormand-Prince 5(4) tableau (FSAL): nodes c, stages a, 5th-order weights b, and the
+# difference e = b - b* to the embedded 4th-order solution.
+_C2, _C3, _C4, _C5 = 1 / 5, 3 / 10, 4 / 5, 8 / 9
+_A21 = 1 / 5
+_A31, _A32 = 3 / 40, 9 / 40
+_A41, _A42, _A43 = 44 / 45, -56 / 15, 32 / 9
+_A51, _A52, _A53, _A54 = 19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729
+_A61, _A62, _A63, _A64, _A65 = (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176,
+                                -5103 / 18656)
+_B1, _B3, _B4, _B5, _B6 = 35 / 384, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84
+_E1, _E3, _E4, _E5, _E6, _E7 = (71 / 57600, -71 / 16695, 71 / 1920, -17253 / 339200,
+                                22 / 525, -1 / 40)
+
+CONVERGED = 0
+LEFT_WORKSPACE = 1
+TIMED_OUT = 2
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def rollout_kernel(starts, goal_of, goals, weights, anchors, tangents, normals, lengths,
+                   kind, law, alpha, beta, edges, check_inside, tolerance, max_time,
+                   max_step, atol, rtol, max_steps, rec_spacing, rec_pos, rec_spent,
+                   rec_count, cost, status, final, clock, steps):
+    """Integrate many closed-loop trajectories with adaptive Dormand-Prince 5(4) steps.
+
+    The state is ``(x, y, c)`` with ``c' = alpha r^2 + beta |u|^2``; the local error of
+    the position (absolute, ``atol`` metres) and of the cost (relative, ``rtol``)
+    controls the step, and no step moves farther than ``max_step``. Trajectories run
+    in parallel threads, one trajectory per thread at a time.
+
+    Parameters
+    ----------
+    starts : ndarray, shape (M, 2)
+    goal_of : ndarray of int64, shape (M,)
+        Row of ``goals`` / ``weights`` of each trajectory.
+    goals, weights, anchors, tangents, normals, lengths, kind, law
+        As in :func:`field_kernel`.
+    alpha, beta : float
+        Cost weights.
+    edges : ndarray, shape (E, 4)
+        Every edge of the free space's rings, for the inside test.
+    check_inside : bool
+        Stop a trajectory as ``LEFT_WORKSPACE`` when a step ends outside.
+    tolerance : float
+        Stop within this distance of the goal and add the exact tail, metres.
+    max_time : float
+        Simulated time limit, s.
+    max_step : float
+        Largest distance moved in one step, metres.
+    atol, rtol : float
+        Local error tolerances: position in metres, cost relative to the cost so far
+        (so that the short trajectories' small costs are as accurate as the long ones').
+    max_steps : int
+        Accepted steps after which a trajectory counts as timed out.
+    rec_spacing : float
+        Recorded points are spaced at most this far apart along the path (linear
+        interpolation within a step), metres; 0 records nothing.
+    rec_pos : ndarray, shape (M, C, 2)
+        Recorded positions (written); ``C`` caps the record per trajectory.
+    rec_spent : ndarray, shape (M, C)
+        Cost spent up to each recorded position (written).
+    rec_count : ndarray of int64, shape (M,)
+        Recorded points per trajectory (written).
+    cost, clock : ndarray, shape (M,)
+        Total cost including the tail, and simulated time (written).
+    status, steps : ndarray of int64, shape (M,)
+        ``CONVERGED`` / ``LEFT_WORKSPACE`` / ``TIMED_OUT`` and accepted steps (written).
+    final : ndarray, shape (M, 2)
+        Last position (written).
+    """
+    gain = math.sqrt(alpha / beta)
+    if law == LAW_OPTIMAL:
+        tail = math.sqrt(alpha * beta)
+    else:
+        tail = 0.5 * (alpha + beta)
+    capacity = rec_pos.shape[1]
+    for m in prange(starts.shape[0]):
+        g = goal_of[m]
+        gx = goals[g, 0]
+        gy = goals[g, 1]
+        w_row = weights[g]
+        x = starts[m, 0]
+        y = starts[m, 1]
+        c = 0.0
+        t = 0.0
+        n_rec = 0
+        if rec_spacing > 0.0 and capacity > 0:
+            rec_pos[m, 0, 0] = x
+            rec_pos[m, 0, 1] = y
+            rec_spent[m, 0] = 0.0
+            n_rec = 1
+        state = -1
+        r0 = math.hypot(x - gx, y - gy)
+        if r0 < tolerance:
+            state = CONVERGED
+            c = tail * r0 * r0
+        elif check_inside and not _inside(x, y, edges):
+            state = LEFT_WORKSPACE
+        k1x, k1y = _velocity(x, y, gx, gy, w_row, anchors, tangents, normals, lengths,
+                             kind, law, gain)
+        k1c = alpha * r0 * r0 + beta * (k1x * k1x + k1y * k1y)
+        speed = math.hypot(k1x, k1y)
+        h = 0.1
+        if speed * h > max_step:
+            h = max_step / speed
+        n_steps = 0
+        while state < 0:
+            if t >= max_time or n_steps >= max_steps:
+                state = TIMED_OUT
+                break
+            speed = math.hypot(k1x, k1y)
+            if speed * h > max_step:
+                h = max_step / speed
+            x2 = x + h * _A21 * k1x
+            y2 = y + h * _A21 * k1y
+            k2x, k2y = _velocity(x2, y2, gx, gy, w_row, anchors, tangents, normals,
+                                 lengths, kind, law, gain)
+            # (the second stage has weight 0 in both solutions: no cost rate needed)
+            x3 = x + h * (_A31 * k1x + _A32 * k2x)
+            y3 = y + h * (_A31 * k1y + _A32 * k2y)
+            k3x, k3y = _velocity(x3, y3, gx, gy, w_row, anchors, tangents, normals,
+                                 lengths, kind, law, gain)
+            k3c = alpha * ((x3 - gx) ** 2 + (y3 - gy) ** 2) + beta * (k3x * k3x + k3y * k3y)
+            x4 = x + h * (_A41 * k1x + _A42 * k2x + _A43 * k3x)
+            y4 = y + h * (_A41 * k1y + _A42 * k2y + _A43 * k3y)
+            k4x, k4y = _velocity(x4, y4, gx, gy, w_row, anchors, tangents, normals,
+                                 lengths, kind, law, gain)
+            k4c = alpha * ((x4 - gx) ** 2 + (y4 - gy) ** 2) + beta * (k4x * k4x + k4y * k4y)
+            x5 = x + h * (_A51 * k1x + _A52 * k2x + _A53 * k3x + _A54 * k4x)
+            y5 = y + h * (_A51 * k1y + _A52 * k2y + _A53 * k3y + _A54 * k4y)
+            k5x, k5y = _velocity(x5, y5, gx, gy, w_row, anchors, tangents, normals,
+                                 lengths, kind, law, gain)
+            k5c = alpha * ((x5 - gx) ** 2 + (y5 - gy) ** 2) + beta * (k5x * k5x + k5y * k5y)
+            x6 = x + h * (_A61 * k1x + _A62 * k2x + _A63 * k3x + _A64 * k4x + _A65 * k5x)
+            y6 = y + h * (_A61 * k1y + _A62 * k2y + _A63 * k3y + _A64 * k4y + _A65 * k5y)
+            k6x, k6y = _velocity(x6, y6, gx, gy, w_row, anchors, tangents, normals,
+                                 lengths, kind, law, gain)
+            k6c = alpha * ((x6 - gx) ** 2 + (y6 - gy) ** 2) + beta * (k6x * k6x + k6y * k6y)
+            xn = x + h * (_B1 * k1x + _B3 * k3x + _B4 * k4x + _B5 * k5x + _B6 * k6x)
+            yn = y + h * (_B1 * k1y + _B3 * k3y + _B4 * k4y + _B5 * k5y + _B6 * k6y)
+            cn = c + h * (_B1 * k1c + _B3 * k3c + _B4 * k4c + _B5 * k5c + _B6 * k6c)
+            k7x, k7y = _velocity(xn, yn, gx, gy, w_row, anchors, tangents, normals,
+                                 lengths, kind, law, gain)
+            rn2 = (xn - gx) ** 2 + (yn - gy) ** 2
+            k7c = alpha * rn2 + beta * (k7x * k7x + k7y * k7y)
+            ex = h * (_E1 * k1x + _E3 * k3x + _E4 * k4x + _E5 * k5x + _E6 * k6x + _E7 * k7x)
+            ey = h * (_E1 * k1y + _E3 * k3y + _E4 * k4y + _E5 * k5y + _E6 * k6y + _E7 * k7y)
+            ec = h * (_E1 * k1c + _E3 * k3c + _E4 * k4c + _E5 * k5c + _E6 * k6c + _E7 * k7c)
+            err = max(math.hypot(ex, ey) / atol, abs(ec) / (1e-12 + rtol * abs(cn)))
+            if not (err <= 1.0):
+                # rejected (or NaN): shrink and retry from the same state
+                if err != err:
+                    h *= 0.1
+                else:
+                    h *= max(0.1, 0.9 * err ** -0.2)
+                if h < 1e-12:
+                    state = TIMED_OUT
+                continue
+            # accepted
+            if rec_spacing > 0.0:
+                seg = math.hypot(xn - x, yn - y)
+                pieces = int(math.ceil(seg / rec_spacing))
+                if pieces < 1:
+                    pieces = 1
+                for q in range(1, pieces + 1):
+                    if n_rec >= capacity:
+                        break
+                    f = q / pieces
+                    rec_pos[m, n_rec, 0] = x + f * (xn - x)
+                    rec_pos[m, n_rec, 1] = y + f * (yn - y)
+                    rec_spent[m, n_rec] = c + f * (cn - c)
+                    n_rec += 1
+            x = xn
+            y = yn
+            c = cn
+            t += h
+            n_steps += 1
+            k1x = k7x
+            k1y = k7y
+            k1c = k7c
+            rn = math.sqrt(rn2)
+            if rn < tolerance:
+                c += tail * rn2
+                state = CONVERGED
+                break
+            if check_inside and not _inside(x, y, edges):
+                state = LEFT_WORKSPACE
+                break
+            grow = 5.0 if err < 1e-4 else min(5.0, 0.9 * err ** -0.2)
+            h *= grow
+        cost[m] = c
+        status[m] = state
+        final[m, 0] = x
+        final[m, 1] = y
+        clock[m] = t
+        steps[m] = n_steps
+        rec_count[m] = n_rec
 
 
 def anchors_of(basis):

@@ -28,10 +28,9 @@ import time
 import numpy as np
 
 from ahpf_nav_ros.core.optimum import optimal_cost_field
-from ahpf_nav_ros.core.policy import FatasPolicy
 from ahpf_nav_ros.core.rollout import rollout_policy
-from ahpf_nav_ros.core.safety import (constraint_points, dense_margins,
-                                      normalised_rows, region_goal_grid, solve_with_cuts)
+from ahpf_nav_ros.core.safety import (BoundarySample, SafetyConstraints, constraint_points,
+                                      dense_sample, region_goal_grid, solve_with_cuts)
 
 
 def boundary_starts(workspace, count, inset=0.05):
@@ -56,9 +55,13 @@ def boundary_starts(workspace, count, inset=0.05):
     return pts[workspace.contains(pts)]
 
 
-def design_matrix(basis, points, goal):
-    """Fit design ``B`` with ``u = -(p - g) + B y``, shape (2 N, K)."""
-    grad = basis.gradient(points)
+def design_matrix(basis, points, goal, grad=None):
+    """Fit design ``B`` with ``u = -(p - g) + B y``, shape (2 N, K).
+
+    ``grad`` (N, K, 2), the basis gradients at the points, is computed if not given.
+    """
+    if grad is None:
+        grad = basis.gradient(points)
     r2 = np.sum((points - goal) ** 2, axis=1)
     return (-r2[:, None, None] * grad).transpose(0, 2, 1).reshape(-1, grad.shape[1])
 
@@ -166,9 +169,11 @@ class FreeGrid:
 class _Context:
     """What every improvement step of one waypoint shares."""
 
-    def __init__(self, workspace, initial, panels, waypoint, config, seed):
+    def __init__(self, workspace, initial, panels, waypoint, config, seed, dense=None,
+                 constraints=None):
         self.ws = workspace
         self.cfg = config
+        self.initial = initial
         self.basis = initial.basis
         self.features = initial.features
         self.goals = initial.features.centers.copy()
@@ -183,19 +188,28 @@ class _Context:
                           replace=False)
         self.starts_inner = inner[pick]
         self.grid = inner
-        self.points, self.normals = constraint_points(panels, config)
-        self.margins = None
-        self.designs = [design_matrix(self.basis, self.grid, g) for g in self.goals]
+        if constraints is None:
+            points, normals = constraint_points(panels, config)
+            constraints = SafetyConstraints(BoundarySample.on(self.basis, points, normals),
+                                            np.full(len(self.goals), config.safety_margin))
+        # a copy: the caller's constraints (the initial policy's) stay as they were
+        self.constraints = constraints.copy()
+        # basis gradients on the grid, shared by every goal's design matrix
+        self.grid_grad = self.basis.gradient(self.grid)
         self.base = [-(self.grid - g) for g in self.goals]
         self.rng = rng
-        count = config.safety_points_per_panel * config.dense_factor
-        self.dense_pts, self.dense_nrm = panels.sample(np.linspace(0.0, 1.0, count))
+        self.dense_sample = dense if dense is not None else dense_sample(self.basis, panels,
+                                                                         config)
         self.dense_goals = region_goal_grid(waypoint, config.dense_goal_grid)
+        self.s_dense = self.features(self.dense_goals)
+
+    def design(self, j):
+        """Fit design of training goal ``j`` on the grid, shape (2 N, K)."""
+        return design_matrix(self.basis, self.grid, self.goals[j], self.grid_grad)
 
     def dense(self, W):
         """Dense-check inward speeds of the policy with weights ``W``, shape (G, R)."""
-        policy = FatasPolicy.from_free_weights(self.basis, self.features, W)
-        return dense_margins(policy, self.dense_pts, self.dense_nrm, self.dense_goals)
+        return self.dense_sample.margins(self.dense_goals, self.s_dense @ W)
 
     def safe_step(self, W_cur, W_new, eta):
         """Largest step ``<= eta`` from ``W_cur`` toward ``W_new`` that stays safe.
@@ -236,19 +250,18 @@ class _Context:
         return mean, res, all_g
 
     def fit(self, targets, weights_valid, warm):
-        """Constrained least squares of the field to per-goal grid targets."""
+        """Constrained least squares of the field to per-goal grid targets.
+
+        The cuts this fit adds stay in :attr:`constraints` for the later fits.
+        """
         fit = []
         for j in range(len(self.goals)):
             valid = np.repeat(weights_valid[j], 2)
-            B = self.designs[j][valid]
+            B = self.design(j)[valid]
             c = (targets[j] - self.base[j]).ravel()[valid]
             fit.append((B, c, 1.0 / max(valid.sum(), 1)))
-        W, constraints, _ = solve_with_cuts(self.basis, self.features, self.panels,
-                                            self.waypoint, self.cfg, self.points,
-                                            self.normals, self.margins, fit=fit,
-                                            warm_start=warm, max_rounds=1)
-        # Keep the cuts: later fits start from the rows this one needed.
-        self.points, self.normals, self.margins = constraints
+        W, _ = solve_with_cuts(self.initial, self.waypoint, self.cfg, self.constraints,
+                               self.dense_sample, fit=fit, warm_start=warm, max_rounds=1)
         return W
 
     def targets_from_rollouts(self, res, goals_per_traj):
@@ -281,7 +294,7 @@ class _Context:
 
 
 def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=print,
-                    constraints=None):
+                    constraints=None, dense=None):
     """Optimise one waypoint's policy by policy iteration.
 
     Parameters
@@ -294,9 +307,11 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
     config : TrainingConfig
     seed : int
     log : callable
-    constraints : tuple, optional
-        ``(points, normals, margins)`` the initial policy was solved with (after its
-        cutting planes); the improvement steps keep them.
+    constraints : SafetyConstraints, optional
+        The constraints the initial policy was solved with (after its cutting planes);
+        the improvement steps keep them and add their own cuts.
+    dense : BoundarySample, optional
+        The dense check's sample (computed if not given).
 
     Returns
     -------
@@ -306,10 +321,8 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
         ``history`` (per iteration: mean cost, step taken, time), timings, method.
     """
     t0 = time.perf_counter()
-    ctx = _Context(workspace, initial, panels, waypoint, config, seed)
-    ctx.margins = np.full(len(ctx.goals), config.safety_margin)
-    if constraints is not None:
-        ctx.points, ctx.normals, ctx.margins = (np.asarray(c) for c in constraints)
+    ctx = _Context(workspace, initial, panels, waypoint, config, seed, dense=dense,
+                   constraints=constraints)
     history = []
     best_cost, res, goals_per = ctx.evaluate(initial)
     best = initial
@@ -321,7 +334,7 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
         targets, valid = ctx.targets_from_optimum()
         W_fit = ctx.fit(targets, valid, current.W_free)
         W, step = ctx.safe_step(current.W_free, W_fit, 1.0)
-        candidate = FatasPolicy.from_free_weights(ctx.basis, ctx.features, W)
+        candidate = initial.with_weights(W)
         cost, res_c, goals_c = ctx.evaluate(candidate)
         history.append({'iteration': 0, 'label': 'eikonal fit', 'mean_cost': cost,
                         'step': step, 'time_s': time.perf_counter() - t0})
@@ -337,7 +350,7 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
         else:
             W_new = ctx.fit(targets, valid, current.W_free)
         W, step = ctx.safe_step(current.W_free, W_new, config.damping)
-        candidate = FatasPolicy.from_free_weights(ctx.basis, ctx.features, W)
+        candidate = initial.with_weights(W)
         cost, res_c, goals_c = ctx.evaluate(candidate)
         history.append({'iteration': it, 'label': config.method, 'mean_cost': cost,
                         'step': step, 'time_s': time.perf_counter() - t0})
@@ -383,7 +396,7 @@ def _pgd_steps(ctx, W0, targets, valid):
             if not ok.any():
                 continue
             keep = np.repeat(ok, 2)
-            B = ctx.designs[j][keep]
+            B = ctx.design(j)[keep]
             y = W.T @ ctx.s_goals[j]
             resid = B @ y - (targets[j] - ctx.base[j]).ravel()[keep]
             # d/dW ||B W^T s - c||^2 / n = 2 s (B^T r)^T / n  (eq. 23, mean of eq. 25)
@@ -402,7 +415,7 @@ def _projection_rows(ctx):
     """Safety half-spaces in ``vec(W)``: ``(s_j (x) a_i) . vec(W) >= b_i``."""
     normals, offsets = [], []
     for j, g in enumerate(ctx.goals):
-        A, b = normalised_rows(ctx.basis, ctx.points, ctx.normals, g, ctx.margins[j])
+        A, b = ctx.constraints.sample.rows(g, ctx.constraints.margins[j])
         normals.append(np.einsum('f,rk->rfk', ctx.s_goals[j], A).reshape(len(b), -1))
         offsets.append(b)
     return np.concatenate(normals), np.concatenate(offsets)

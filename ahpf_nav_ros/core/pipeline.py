@@ -28,7 +28,7 @@ from ahpf_nav_ros.core.policy_set import (MANIFEST, SCHEMA_VERSION, PolicySet, p
                                           load_policy_file, read_manifest, sha256_file,
                                           waypoint_file,
                                           write_manifest)
-from ahpf_nav_ros.core.safety import dense_check, initial_policy
+from ahpf_nav_ros.core.safety import dense_check, dense_sample, initial_policy
 from ahpf_nav_ros.core.workspace import Workspace
 
 STAGING = '.staging'
@@ -66,8 +66,11 @@ def train_waypoint(workspace, wid, config, seed=0, log=_print):
     waypoint = workspace.waypoint(wid)
     panels, basis = build_basis(workspace, config)
     log(f'[waypoint {wid}] {len(basis)} basis functions, {len(panels)} panels')
+    dense = dense_sample(basis, panels, config)
     initial, init_info = initial_policy(basis, panels, waypoint, config,
-                                        log=lambda m: log(f'[waypoint {wid}]{m}'))
+                                        log=lambda m: log(f'[waypoint {wid}]{m}'),
+                                        dense=dense, speed_law=config.speed_law,
+                                        gain=np.sqrt(workspace.alpha / workspace.beta))
     constraints = init_info.pop('constraints')
     info = {'initial': init_info, 'basis_size': len(basis), 'method': config.method}
     final = initial
@@ -76,14 +79,14 @@ def train_waypoint(workspace, wid, config, seed=0, log=_print):
 
         final, opt_info = optimise_policy(workspace, initial, panels, waypoint, config,
                                           seed=seed, log=lambda m: log(f'[waypoint {wid}] {m}'),
-                                          constraints=constraints)
+                                          constraints=constraints, dense=dense)
         info['optimiser'] = opt_info
-    report = dense_check(final, panels, waypoint, config)
+    report = dense_check(final, panels, waypoint, config, sample=dense)
     if not report.passed:
         log(f'[waypoint {wid}] final policy failed the dense check '
             f'({report.worst_margin:+.4f} m/s); keeping the initial policy')
         final = initial
-        report = dense_check(final, panels, waypoint, config)
+        report = dense_check(final, panels, waypoint, config, sample=dense)
         info['fell_back_to_initial'] = True
     info['safety'] = report.to_dict()
     info['time_s'] = time.perf_counter() - t0

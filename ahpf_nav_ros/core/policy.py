@@ -19,7 +19,7 @@ error alone broke the dense check.
 import numpy as np
 
 from ahpf_nav_ros.core.basis import HarmonicBasis
-from ahpf_nav_ros.core.kernels import anchors_of, field_kernel
+from ahpf_nav_ros.core.kernels import LAW_CODES, anchors_of, field_kernel
 from ahpf_nav_ros.core.workspace import as_points
 
 
@@ -211,9 +211,14 @@ class FatasPolicy:
         The goal features ``s(p_d)``, length ``K_c + 1``.
     W : ndarray, shape (K_c + 1, K + 1)
         Weights; column 0 must be ``[1, 0, ..., 0]``.
+    speed_law : str
+        ``'paper'`` (the field ``u`` itself) or ``'optimal'`` (``u``'s direction at speed
+        ``gain * r``, see :mod:`.kernels`).
+    gain : float
+        ``sqrt(alpha / beta)`` of the workspace, 1/s; used by the optimal law.
     """
 
-    def __init__(self, basis, features, W):
+    def __init__(self, basis, features, W, speed_law='paper', gain=1.0):
         W = np.array(W, dtype=float)
         expected = (len(features), len(basis) + 1)
         if W.shape != expected:
@@ -222,9 +227,15 @@ class FatasPolicy:
         goal_column[0] = 1.0
         if not np.array_equal(W[:, 0], goal_column):
             raise ValueError('the goal column W[:, 0] must be [1, 0, ..., 0]')
+        if speed_law not in LAW_CODES:
+            raise ValueError(f'speed_law must be one of {tuple(LAW_CODES)}, got {speed_law!r}')
+        if not (np.isfinite(gain) and gain > 0):
+            raise ValueError(f'gain must be finite and positive, got {gain!r}')
         self.basis = basis
         self.features = features
         self.W = W
+        self.speed_law = speed_law
+        self.gain = float(gain)
         self._anchors = anchors_of(basis)
         src = basis.sources
         self._tangents = np.ascontiguousarray(src.tangents)
@@ -232,12 +243,27 @@ class FatasPolicy:
         self._lengths = np.ascontiguousarray(src.lengths)
 
     @classmethod
-    def from_free_weights(cls, basis, features, W_free):
+    def from_free_weights(cls, basis, features, W_free, speed_law='paper', gain=1.0):
         """Build from the non-goal block ``W[:, 1:]``, shape (K_c + 1, K)."""
         W = np.zeros((len(features), len(basis) + 1))
         W[0, 0] = 1.0
         W[:, 1:] = W_free
-        return cls(basis, features, W)
+        return cls(basis, features, W, speed_law, gain)
+
+    def with_weights(self, W_free):
+        """The same policy (basis, features, speed law) with other free weights."""
+        return self.from_free_weights(self.basis, self.features, W_free, self.speed_law,
+                                      self.gain)
+
+    @property
+    def law_code(self):
+        """Integer code of :attr:`speed_law` for the compiled kernels."""
+        return LAW_CODES[self.speed_law]
+
+    def kernel_args(self):
+        """``(anchors, tangents, normals, lengths, kind)`` for the compiled kernels."""
+        return (self._anchors, self._tangents, self._normals, self._lengths,
+                self.basis.kind_code)
 
     @property
     def W_free(self):
@@ -268,8 +294,8 @@ class FatasPolicy:
         field_kernel(np.ascontiguousarray(points, dtype=float),
                      np.ascontiguousarray(goal_index, dtype=np.int64),
                      np.ascontiguousarray(goals, dtype=float),
-                     np.ascontiguousarray(weights, dtype=float), self._anchors,
-                     self._tangents, self._normals, self._lengths, self.basis.kind_code, out)
+                     np.ascontiguousarray(weights, dtype=float), *self.kernel_args(), out,
+                     self.law_code, self.gain)
         return out
 
     def velocity(self, points, goals):
@@ -306,6 +332,11 @@ class FatasPolicy:
         grad = self.basis.gradient(pts)
         r2 = np.sum((pts - g) ** 2, axis=1)
         out = -(pts - g) - r2[:, None] * np.einsum('nk,nkd->nd', w, grad)
+        if self.speed_law == 'optimal':
+            speed = np.linalg.norm(out, axis=1)
+            scale = np.where(speed > 0, self.gain * np.sqrt(r2) / np.where(speed > 0, speed, 1),
+                             0.0)
+            out = out * scale[:, None]
         return out[0] if single else out
 
     def to_arrays(self):
@@ -313,10 +344,22 @@ class FatasPolicy:
         out = self.basis.to_arrays()
         out.update(self.features.to_arrays())
         out['W'] = self.W
+        if self.speed_law != 'paper':
+            # only when set, so that files of the paper law keep their bytes and hashes
+            out['speed_law'] = np.array(self.law_code)
+            out['speed_gain'] = np.array(self.gain)
         return out
 
     @classmethod
     def from_arrays(cls, arrays):
-        """Inverse of :meth:`to_arrays`."""
+        """Inverse of :meth:`to_arrays`; files without a speed law use the paper's."""
         basis = HarmonicBasis.from_arrays(arrays)
-        return cls(basis, features_from_arrays(arrays), arrays['W'])
+        law = 'paper'
+        if 'speed_law' in arrays:
+            code = int(arrays['speed_law'])
+            names = {v: k for k, v in LAW_CODES.items()}
+            if code not in names:
+                raise ValueError(f'unknown speed-law code {code}')
+            law = names[code]
+        gain = float(arrays['speed_gain']) if 'speed_gain' in arrays else 1.0
+        return cls(basis, features_from_arrays(arrays), arrays['W'], law, gain)

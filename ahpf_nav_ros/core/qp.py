@@ -1,20 +1,60 @@
-"""The policy QPs in lifted, sparse form, solved with OSQP.
+"""The policy QPs: per goal (exact, warm-started) or in lifted, sparse form (OSQP).
 
 Both the initial policy (eq. 13, minimum norm) and the exact improvement step (eq. 20,
-constrained least squares) are convex QPs in ``W``. Writing the constraint rows of
-eq. 12 directly in ``vec(W)`` gives the dense Kronecker matrix ``s^T (x) a``. Instead we
-lift: one extra vector ``y_j = W^T s(g_j)`` (the field weights) per goal, tied to ``W``
-by ``y_j - W^T s(g_j) = 0``. Every safety row and every fit term then touches one
-``y_j`` only, and the problem stays block-sparse.
+constrained least squares) are convex QPs in ``W``. With no more goals than goal
+features the problem splits into one small QP per goal in its field weights
+``y_j = W^T s(g_j)`` (:func:`solve_per_goal`); each is a least-distance programme
+(``min ||y||^2, A y >= b``) or is reduced to one (:func:`solve_lsi`).
+
+Per-goal solvers (``TrainingConfig.qp_solver``):
+
+* ``'daqp'`` (default): DAQP, a dual active-set solver (MIT, C), at tolerances that make
+  it exact to ~1e-12 relative (tested against NNLS), warm-started from the multipliers
+  of the previous solve of the same goal or of a neighbouring goal. The active set of a
+  safety QP is about one row per panel facing away from the goal; from scratch an
+  active-set method adds those rows one by one (cost ~ K^3), from a neighbour's set it
+  needs a few dozen changes. Measured on one warehouse goal (K = 520, 4,160 rows):
+  NNLS 12-17 s, DAQP cold 2.8-5.2 s, DAQP warm 0.23-0.35 s, all within 2e-12.
+* ``'nnls'``: Lawson and Hanson's reduction to one NNLS problem (scipy), exact; the
+  reference, and the source of infeasibility certificates.
+* ``'osqp'``: ADMM, approximate; also used for the lifted form.
+
+Writing the constraint rows of eq. 12 directly in ``vec(W)`` gives the dense Kronecker
+matrix ``s^T (x) a``. The lifted form (more goals than features) instead adds one
+vector ``y_j`` per goal tied to ``W`` by ``y_j - W^T s(g_j) = 0``; every safety row and
+fit term then touches one ``y_j`` only, and the problem stays block-sparse.
 """
 
 import time
 from dataclasses import dataclass
 
+import daqp
 import numpy as np
 import osqp
 from scipy import linalg, sparse
 from scipy.optimize import nnls
+
+#: DAQP settings that make its answers exact to round-off on the safety QPs (its
+#: default primal tolerance, 1e-6, left them 1e-4 off the optimum).
+DAQP_SETTINGS = {'primal_tol': 1e-10, 'dual_tol': 1e-14, 'eps_prox': 0.0,
+                 'iter_limit': 200000}
+DAQP_OPTIMAL = 1
+DAQP_INFEASIBLE = -1
+
+
+class InfeasibleError(RuntimeError):
+    """The safety rows of a QP have no common solution.
+
+    Attributes
+    ----------
+    certificate : ndarray, shape (R,) or None
+        Farkas multipliers ``u >= 0`` with ``G^T u = 0`` and ``h . u > 0``: the rows with
+        ``u > 0`` are the constraints that conflict (scaled to sum to one).
+    """
+
+    def __init__(self, message, certificate=None):
+        super().__init__(message)
+        self.certificate = certificate
 
 
 @dataclass
@@ -57,6 +97,7 @@ class QpResult:
     n_constraints: int
     nnz: int
     worst_row_margin: float
+    duals: list = None
 
 
 def solve_ldp(G, h):
@@ -86,11 +127,56 @@ def solve_ldp(G, h):
     # r[-1] -> 0 is Farkas' certificate of infeasibility; near it x = -r / r[-1] blows up,
     # so a tiny r[-1] relative to the residual is treated as infeasible too.
     if abs(r[-1]) < 1e-9 * max(1.0, float(np.linalg.norm(r[:-1]))):
-        raise RuntimeError('the safety constraints are infeasible')
+        total = float(u.sum())
+        raise InfeasibleError('the safety constraints are infeasible',
+                              u / total if total > 0 else None)
     return -r[:-1] / r[-1], int(np.count_nonzero(u))
 
 
-def solve_lsi(B, c, ridge, G, h):
+def solve_ldp_daqp(G, h, dual_start=None):
+    """``min ||x||^2  s.t.  G x >= h`` with DAQP, optionally warm-started.
+
+    Parameters
+    ----------
+    G : ndarray, shape (R, n)
+    h : ndarray, shape (R,)
+    dual_start : ndarray, shape (R,), optional
+        Multipliers of a related solve (same rows, or its first rows; missing ones are
+        taken as inactive). Only their signs matter: they pick the starting active set.
+
+    Returns
+    -------
+    x : ndarray, shape (n,)
+    duals : ndarray, shape (R,)
+        Multipliers, for the next warm start.
+    iterations : int
+
+    Raises
+    ------
+    InfeasibleError
+        With the NNLS certificate, if the rows have no common solution.
+    """
+    n = G.shape[1]
+    G = np.ascontiguousarray(G, dtype=float)
+    h = np.ascontiguousarray(h, dtype=float)
+    kwargs = dict(DAQP_SETTINGS)
+    if dual_start is not None:
+        start = np.zeros(len(h))
+        k = min(len(h), len(dual_start))
+        start[:k] = dual_start[:k]
+        kwargs['dual_start'] = start
+    x, _, flag, info = daqp.solve(np.eye(n), np.zeros(n), G, np.full(len(h), 1e30), h,
+                                  np.zeros(len(h), dtype=np.int32), **kwargs)
+    if flag == DAQP_OPTIMAL:
+        return np.asarray(x, dtype=float), np.asarray(info['lam'], dtype=float), \
+            int(info['iterations'])
+    # Infeasible, cycling or out of iterations: the exact method decides, and gives the
+    # certificate when there is no solution.
+    x, _ = solve_ldp(G, h)
+    return x, np.zeros(len(h)), int(info['iterations'])
+
+
+def solve_lsi(B, c, ridge, G, h, solver='nnls', dual_start=None):
     """Constrained least squares ``min ||B x - c||^2 + ridge ||x||^2  s.t.  G x >= h``.
 
     Reduced to a least-distance programme (Lawson and Hanson): with
@@ -105,35 +191,52 @@ def solve_lsi(B, c, ridge, G, h):
         Must make ``B^T B + ridge I`` positive definite.
     G : ndarray, shape (R, n)
     h : ndarray, shape (R,)
+    solver : str
+        ``'nnls'`` or ``'daqp'`` for the least-distance programme.
+    dual_start : ndarray, shape (R,), optional
+        DAQP warm start (the rows keep their meaning under the change of variables).
 
     Returns
     -------
     x : ndarray, shape (n,)
-    active : int
+    active : int or ndarray
+        Active rows (``'nnls'``) or the multipliers (``'daqp'``, shape (R,)).
     """
     H = B.T @ B + ridge * np.eye(B.shape[1])
     R = linalg.cholesky(H, lower=False)
     d = linalg.solve_triangular(R, B.T @ c, trans='T')
     G_z = linalg.solve_triangular(R, G.T, trans='T').T
+    if solver == 'daqp':
+        z, duals, _ = solve_ldp_daqp(G_z, h - G_z @ d, dual_start)
+        return linalg.solve_triangular(R, z + d), duals
     z, active = solve_ldp(G_z, h - G_z @ d)
     return linalg.solve_triangular(R, z + d), active
 
 
-def _solve_block_exact(blk, ridge, min_norm):
+def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None):
+    """One goal's QP exactly; returns ``(QpResult, duals or None)``."""
     t0 = time.perf_counter()
+    duals = None
     if min_norm or blk.B is None:
-        y, active = solve_ldp(blk.A, blk.b)
+        if solver == 'daqp':
+            y, duals, _ = solve_ldp_daqp(blk.A, blk.b, dual_start)
+            active = int(np.count_nonzero(duals))
+        else:
+            y, active = solve_ldp(blk.A, blk.b)
     else:
         w = np.sqrt(blk.weight)
-        y, active = solve_lsi(w * blk.B, w * blk.c, max(ridge, 1e-12), blk.A, blk.b)
+        y, active = solve_lsi(w * blk.B, w * blk.c, max(ridge, 1e-12), blk.A, blk.b,
+                              solver=solver, dual_start=dual_start)
+        if solver == 'daqp':
+            duals, active = active, int(np.count_nonzero(active))
     elapsed = time.perf_counter() - t0
     margin = float(np.min(blk.A @ y - blk.b))
     return QpResult(y[None, :], 'solved', elapsed, 0.0, active, len(y), len(blk.b),
-                    int(blk.A.size), margin)
+                    int(blk.A.size), margin), duals
 
 
 def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
-                   solver='nnls', **kwargs):
+                   solver='daqp', duals=None, **kwargs):
     """Solve the policy QP goal by goal, then ``W = pinv(S) Y``.
 
     With no more goals than features (``M <= F``) and ``S`` of full row rank, every
@@ -150,24 +253,43 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
     features : ndarray, shape (M, F)
         ``s(g_j)`` stacked.
     ridge, min_norm, warm_start
-        As in :func:`solve_policy_qp`; ``warm_start`` is ``W`` (F, K).
+        As in :func:`solve_policy_qp`; ``warm_start`` is ``W`` (F, K) (OSQP only).
     solver : str
-        ``'nnls'`` (exact, :func:`solve_ldp` / :func:`solve_lsi`) or ``'osqp'``.
+        ``'daqp'`` or ``'nnls'`` (exact, :func:`solve_ldp` / :func:`solve_lsi`) or
+        ``'osqp'``.
+    duals : list of ndarray, optional
+        ``'daqp'``: per goal, multipliers of an earlier solve (None entries: start from
+        the previous goal's, which usually shares most of the active set).
     **kwargs
         Passed to :func:`solve_policy_qp`.
 
     Returns
     -------
     QpResult
+        ``duals`` holds the per-goal multipliers (``'daqp'``).
+
+    Raises
+    ------
+    InfeasibleError
+        If some goal's rows have no solution; ``goal`` names its index.
     """
     rows = []
     totals = {'solve_time': 0.0, 'setup_time': 0.0, 'iterations': 0, 'n_variables': 0,
               'n_constraints': 0, 'nnz': 0}
     worst = np.inf
     statuses = set()
+    new_duals = []
     for j, blk in enumerate(blocks):
-        if solver == 'nnls':
-            res = _solve_block_exact(blk, ridge, min_norm)
+        if solver in ('nnls', 'daqp'):
+            start = duals[j] if duals is not None and j < len(duals) else None
+            if start is None and new_duals:
+                start = new_duals[-1]
+            try:
+                res, dual = _solve_block_exact(blk, ridge, min_norm, solver, start)
+            except InfeasibleError as exc:
+                exc.goal = j
+                raise
+            new_duals.append(dual)
         else:
             single = GoalBlock(np.ones(1), blk.A, blk.b, blk.B, blk.c, blk.weight)
             y0 = None if warm_start is None else (warm_start.T @ features[j])[None, :]
@@ -181,9 +303,11 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
     W_free = np.linalg.pinv(features) @ np.array(rows)
     worst = min(float(np.min(blk.A @ (W_free.T @ s) - blk.b))
                 for blk, s in zip(blocks, features))
-    return QpResult(W_free, '/'.join(sorted(statuses)), totals['solve_time'],
-                    totals['setup_time'], totals['iterations'], totals['n_variables'],
-                    totals['n_constraints'], totals['nnz'], worst)
+    result = QpResult(W_free, '/'.join(sorted(statuses)), totals['solve_time'],
+                      totals['setup_time'], totals['iterations'], totals['n_variables'],
+                      totals['n_constraints'], totals['nnz'], worst)
+    result.duals = new_duals if solver == 'daqp' else None
+    return result
 
 
 def solve_policy_qp(blocks, ridge=0.0, min_norm=True, warm_start=None, eps=1e-5,

@@ -1,20 +1,23 @@
-"""Batched closed-loop rollouts of ``p' = u(p; p_d)`` with the cost of eq. 24.
+"""Closed-loop rollouts of ``p' = u(p; p_d)`` with the cost of eq. 24.
 
-All trajectories advance together (one compiled field evaluation per RK4 stage for the
-whole active batch), each with its own step ``dt = min(max_dt, max_step / |u|)``. The
-running cost ``alpha r^2 + beta |u|^2`` is integrated with the same RK4 stages. A
-trajectory stops when ``r < tolerance`` and the exact tail ``(alpha + beta) r^2 / 2`` of
-the goal term (``u = -(p - p_d)`` near the goal) is added, when it leaves the workspace,
-or when its simulated time runs out.
+Two integrators with the same contract. :func:`rollout_policy` (used by training and
+evaluation) runs the compiled kernel :func:`~ahpf_nav_ros.core.kernels.rollout_kernel`:
+adaptive Dormand-Prince 5(4) steps with the cost as a third state, trajectories in
+parallel threads. :func:`rollout` is the plain-numpy reference for any field function:
+all trajectories advance together in fixed-distance RK4 steps
+``dt = min(max_dt, max_step / |u|)``; the tests compare the two.
+
+A trajectory stops when ``r < tolerance`` and the exact tail of the goal term is added
+(``(alpha + beta) r^2 / 2`` for ``u = -(p - p_d)``, ``sqrt(alpha beta) r^2`` under the
+optimal speed law), when it leaves the workspace, or when its time runs out.
 """
 
 from dataclasses import dataclass
 
 import numpy as np
 
-CONVERGED = 0
-LEFT_WORKSPACE = 1
-TIMED_OUT = 2
+from ahpf_nav_ros.core import kernels
+from ahpf_nav_ros.core.kernels import CONVERGED, LEFT_WORKSPACE, TIMED_OUT
 STATUS_NAMES = {CONVERGED: 'converged', LEFT_WORKSPACE: 'left_workspace',
                 TIMED_OUT: 'timed_out'}
 
@@ -83,7 +86,7 @@ def policy_field(policy, goals):
 
 
 def rollout(field, starts, goals, alpha, beta, contains=None, max_time=60.0,
-            max_step=0.02, max_dt=0.05, tolerance=1e-3, record=False):
+            max_step=0.02, max_dt=0.05, tolerance=1e-3, record=False, tail='paper'):
     """Integrate many trajectories at once and accumulate their cost.
 
     Parameters
@@ -110,11 +113,15 @@ def rollout(field, starts, goals, alpha, beta, contains=None, max_time=60.0,
         Stopping distance to the goal, metres.
     record : bool
         Keep every visited position and the cost-to-go there.
+    tail : str
+        Speed law of the field near the goal, for the exact tail: ``'paper'``
+        (``u = -(p - p_d)``) or ``'optimal'`` (speed ``sqrt(alpha / beta) r``).
 
     Returns
     -------
     RolloutResult
     """
+    tail_k = np.sqrt(alpha * beta) if tail == 'optimal' else 0.5 * (alpha + beta)
     pos = np.array(starts, dtype=float).reshape(-1, 2)
     n = len(pos)
     goals = np.broadcast_to(np.asarray(goals, dtype=float), (n, 2)).copy()
@@ -131,7 +138,7 @@ def rollout(field, starts, goals, alpha, beta, contains=None, max_time=60.0,
     r0 = np.linalg.norm(pos - goals, axis=1)
     done = r0 < tolerance
     status[done] = CONVERGED
-    cost[done] = 0.5 * (alpha + beta) * r0[done] ** 2
+    cost[done] = tail_k * r0[done] ** 2
     if contains is not None:
         outside = ~done & ~contains(pos)
         status[outside] = LEFT_WORKSPACE
@@ -163,7 +170,7 @@ def rollout(field, starts, goals, alpha, beta, contains=None, max_time=60.0,
             rec_cost.append(cost[active].copy())
         r = np.linalg.norm(new - g, axis=1)
         conv = r < tolerance
-        cost[active[conv]] += 0.5 * (alpha + beta) * r[conv] ** 2
+        cost[active[conv]] += tail_k * r[conv] ** 2
         status[active[conv]] = CONVERGED
         rest = ~conv
         if contains is not None:
@@ -186,26 +193,67 @@ def rollout(field, starts, goals, alpha, beta, contains=None, max_time=60.0,
     return RolloutResult(cost, status, pos, clock, steps, paths, togo)
 
 
-def rollout_policy(policy, workspace, starts, goals, config, record=False):
-    """Roll out a FATAS policy inside a workspace with the trainer's settings.
+def rollout_policy(policy, workspace, starts, goals, config, record=False,
+                   record_spacing=None):
+    """Roll out a FATAS policy inside a workspace with the trainer's settings (compiled).
 
     Parameters
     ----------
     policy : FatasPolicy
+        Its speed law is used.
     workspace : Workspace
     starts : array_like, shape (M, 2)
+        Metres.
     goals : array_like, shape (M, 2) or (2,)
+        Metres.
     config : TrainingConfig
+        ``rollout_*`` settings.
     record : bool
+        Keep the visited positions and the cost-to-go there.
+    record_spacing : float, optional
+        Largest spacing of recorded points along a path, metres (default: half of
+        ``config.grid_spacing``).
 
     Returns
     -------
     RolloutResult
     """
-    starts = np.asarray(starts, dtype=float).reshape(-1, 2)
-    goals = np.broadcast_to(np.asarray(goals, dtype=float), starts.shape)
-    return rollout(policy_field(policy, goals), starts, goals, workspace.alpha,
-                   workspace.beta, contains=workspace.contains,
-                   max_time=config.rollout_max_time, max_step=config.rollout_max_step,
-                   max_dt=config.rollout_max_dt, tolerance=config.rollout_tolerance,
-                   record=record)
+    starts = np.ascontiguousarray(np.asarray(starts, dtype=float).reshape(-1, 2))
+    m = len(starts)
+    goals = np.asarray(goals, dtype=float)
+    if goals.shape == (2,):
+        uniq, goal_of = goals[None, :], np.zeros(m, dtype=np.int64)
+    else:
+        goals = np.broadcast_to(goals, starts.shape)
+        uniq, goal_of = np.unique(goals, axis=0, return_inverse=True)
+        goal_of = goal_of.reshape(-1).astype(np.int64)
+    uniq = np.ascontiguousarray(uniq)
+    weights = np.ascontiguousarray(policy.weights(uniq))
+    spacing = 0.0
+    capacity = 0
+    if record:
+        spacing = 0.5 * config.grid_spacing if record_spacing is None else record_spacing
+        x0, y0, x1, y1 = workspace.bounds
+        # room for a path three times the workspace diagonal; beyond it, not recorded
+        capacity = int(3 * np.hypot(x1 - x0, y1 - y0) / spacing) + 256
+    rec_pos = np.zeros((m, capacity, 2))
+    rec_spent = np.zeros((m, capacity))
+    rec_count = np.zeros(m, dtype=np.int64)
+    cost = np.zeros(m)
+    status = np.zeros(m, dtype=np.int64)
+    final = np.zeros((m, 2))
+    clock = np.zeros(m)
+    steps = np.zeros(m, dtype=np.int64)
+    args = policy.kernel_args()
+    kernels.rollout_kernel(
+        starts, goal_of, uniq, weights, *args, policy.law_code, workspace.alpha,
+        workspace.beta, workspace.edges, True, config.rollout_tolerance,
+        config.rollout_max_time, config.rollout_max_step, config.rollout_atol,
+        config.rollout_rtol, config.rollout_max_steps, spacing, rec_pos, rec_spent,
+        rec_count, cost, status, final, clock, steps)
+    cost[status != CONVERGED] = np.nan
+    paths = togo = None
+    if record:
+        paths = [rec_pos[i, :rec_count[i]] for i in range(m)]
+        togo = [cost[i] - rec_spent[i, :rec_count[i]] for i in range(m)]
+    return RolloutResult(cost, status, final, clock, steps, paths, togo)

@@ -16,8 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ahpf_nav_ros.core.kernels import anchors_of, normal_derivative_kernel
 from ahpf_nav_ros.core.policy import FatasPolicy, goal_features_for, region_grid
-from ahpf_nav_ros.core.qp import GoalBlock, solve_per_goal, solve_policy_qp
+from ahpf_nav_ros.core.qp import GoalBlock, InfeasibleError, solve_per_goal, solve_policy_qp
 
 
 def constraint_fractions(count, inset=0.02):
@@ -50,7 +51,7 @@ def constraint_points(panels, config):
 
 
 def safety_rows(basis, points, normals, goal, margin):
-    """Linear safety rows ``A y >= b`` for one goal.
+    """Linear safety rows ``A y >= b`` for one goal (plain-numpy reference).
 
     Parameters
     ----------
@@ -73,6 +74,96 @@ def safety_rows(basis, points, normals, goal, margin):
     A = -r2[:, None] * np.einsum('rkd,rd->rk', grad, normals)
     b = margin + np.einsum('rd,rd->r', normals, points - goal)
     return A, b
+
+
+def normal_derivatives(basis, points, normals):
+    """``D[i, k] = n_i . grad phi_k(z_i)``, shape (R, K), 1/m (compiled)."""
+    points = np.ascontiguousarray(points, dtype=float)
+    out = np.empty((len(points), len(basis)))
+    anchors = anchors_of(basis)
+    src = basis.sources
+    normal_derivative_kernel(points, np.ascontiguousarray(normals, dtype=float), anchors,
+                             np.ascontiguousarray(src.tangents),
+                             np.ascontiguousarray(src.normals),
+                             np.ascontiguousarray(src.lengths), basis.kind_code, out)
+    return out
+
+
+class BoundarySample:
+    """Boundary points with inward normals and the basis' normal derivatives there.
+
+    The inward speed of the field at a boundary point ``z`` for goal ``g`` is linear in
+    the field weights: ``n . u = n . (g - z) - |z - g|^2 (D w)``, with ``D`` the row of
+    ``n . grad phi_k(z)`` (:func:`normal_derivatives`). ``D`` does not change while a
+    waypoint trains, so it is computed once and every margin evaluation (dense check,
+    safe step, cutting planes, safety rows) is a matrix product.
+
+    Parameters
+    ----------
+    points, normals : ndarray, shape (R, 2)
+        Metres; inward unit normals.
+    D : ndarray, shape (R, K)
+        Normal derivatives at the points, 1/m.
+    """
+
+    def __init__(self, points, normals, D):
+        self.points = np.ascontiguousarray(points, dtype=float)
+        self.normals = np.ascontiguousarray(normals, dtype=float)
+        self.D = np.ascontiguousarray(D, dtype=float)
+        self._row_norms = np.maximum(np.linalg.norm(self.D, axis=1), 1e-300)
+
+    @classmethod
+    def on(cls, basis, points, normals):
+        """Sample ``basis`` at the given boundary points."""
+        return cls(points, normals, normal_derivatives(basis, points, normals))
+
+    def __len__(self):
+        return len(self.points)
+
+    def take(self, index):
+        """The sample restricted to rows ``index``."""
+        return BoundarySample(self.points[index], self.normals[index], self.D[index])
+
+    def extend(self, other):
+        """This sample followed by ``other``'s rows."""
+        return BoundarySample(np.concatenate([self.points, other.points]),
+                              np.concatenate([self.normals, other.normals]),
+                              np.concatenate([self.D, other.D]))
+
+    def margins(self, goals, weights):
+        """Inward speeds ``n . u(z; g)`` of the paper-law field, shape (G, R), m/s.
+
+        Parameters
+        ----------
+        goals : ndarray, shape (G, 2)
+        weights : ndarray, shape (G, K)
+            Field weights ``w(g)`` per goal.
+        """
+        goals = np.atleast_2d(goals)
+        toward = np.einsum('rd,rd->r', self.normals, self.points)
+        rel = goals @ self.normals.T - toward[None, :]            # n . (g - z)
+        r2 = (np.sum(self.points ** 2, axis=1)[None, :] - 2 * goals @ self.points.T
+              + np.sum(goals ** 2, axis=1)[:, None])
+        return rel - r2 * (np.asarray(weights) @ self.D.T)
+
+    def rows(self, goal, margin):
+        """Safety rows ``A y >= b`` for one goal, scaled to unit row norm.
+
+        Rows scale with ``r^2`` (up to hundreds on a large map); unit rows keep the
+        solvers well conditioned and do not change the feasible set. Scaled, ``A`` is
+        the same for every goal.
+
+        Parameters
+        ----------
+        goal : ndarray, shape (2,)
+        margin : float or ndarray, shape (R,)
+            Required inward speed, m/s.
+        """
+        r2 = np.sum((self.points - goal) ** 2, axis=1)
+        scale = r2 * self._row_norms
+        A = -self.D / self._row_norms[:, None]
+        b = (margin + np.einsum('rd,rd->r', self.normals, self.points - goal)) / scale
+        return A, b
 
 
 def region_goal_grid(waypoint, count):
@@ -113,17 +204,33 @@ class SafetyReport:
 
 
 def dense_margins(policy, points, normals, goals):
-    """Inward speeds ``n . u(z; g)`` for every point and goal, shape (G, R), m/s."""
+    """Inward speeds ``n . u(z; g)`` for every point and goal, shape (G, R), m/s.
+
+    Evaluates the field itself (compiled kernel): the reference that
+    :meth:`BoundarySample.margins` is tested against.
+    """
     weights = policy.weights(goals)
     n_p = len(points)
     out = np.empty((len(goals), n_p))
+    raw = FatasPolicy(policy.basis, policy.features, policy.W)    # the paper law: n . u
     for j in range(len(goals)):
-        u = policy.velocity_for(points, np.full(n_p, j, dtype=np.int64), goals, weights)
+        u = raw.velocity_for(points, np.full(n_p, j, dtype=np.int64), goals, weights)
         out[j] = np.einsum('rd,rd->r', u, normals)
     return out
 
 
-def dense_check(policy, panels, waypoint, config):
+def dense_points(panels, config):
+    """The dense check's boundary points and inward normals, shape (R, 2) each."""
+    count = config.safety_points_per_panel * config.dense_factor
+    return panels.sample(np.linspace(0.0, 1.0, count))
+
+
+def dense_sample(basis, panels, config):
+    """:class:`BoundarySample` of the dense check."""
+    return BoundarySample.on(basis, *dense_points(panels, config))
+
+
+def dense_check(policy, panels, waypoint, config, sample=None):
     """Verify a policy on a dense boundary sample and a grid of goals over its region.
 
     Parameters
@@ -133,19 +240,21 @@ def dense_check(policy, panels, waypoint, config):
         Boundary panels of the workspace.
     waypoint : Waypoint
     config : TrainingConfig
+    sample : BoundarySample, optional
+        The dense sample (:func:`dense_sample`), when already computed.
 
     Returns
     -------
     SafetyReport
     """
-    count = config.safety_points_per_panel * config.dense_factor
-    points, normals = panels.sample(np.linspace(0.0, 1.0, count))
+    if sample is None:
+        sample = dense_sample(policy.basis, panels, config)
     goals = region_goal_grid(waypoint, config.dense_goal_grid)
-    margins = dense_margins(policy, points, normals, goals)
+    margins = sample.margins(goals, policy.weights(goals))
     j, i = np.unravel_index(np.argmin(margins), margins.shape)
     worst = float(margins[j, i])
-    return SafetyReport(worst, points[i].copy(), normals[i].copy(), goals[j].copy(),
-                        len(points), len(goals), worst > 0)
+    return SafetyReport(worst, sample.points[i].copy(), sample.normals[i].copy(),
+                        goals[j].copy(), len(sample), len(goals), worst > 0)
 
 
 def normalised_rows(basis, points, normals, goal, margin):
@@ -159,39 +268,65 @@ def normalised_rows(basis, points, normals, goal, margin):
     return A / scale[:, None], b / scale
 
 
-def solve_safe(basis, features, goals, points, normals, margins, fit=None, ridge=0.0,
-               warm_start=None, solver='nnls'):
-    """Solve a policy QP whose fields are safe at every (goal, point) pair.
+@dataclass
+class SafetyConstraints:
+    """The safety constraints a waypoint's QPs are solved with (cuts included).
 
-    Per goal when there are no more goals than RBF features (the usual case: the goals
-    are the RBF centres), otherwise in the lifted form.
+    Attributes
+    ----------
+    sample : BoundarySample
+        Constraint points: the configured ones, then every cutting plane added.
+    margins : ndarray, shape (M,)
+        Required inward speed per training goal, m/s.
+    duals : list of ndarray
+        Per training goal, the multipliers of the last solve (DAQP warm start).
+    """
+
+    sample: BoundarySample
+    margins: np.ndarray
+    duals: list = None
+
+    def copy(self):
+        """An independent copy (solves update the margins and multipliers in place)."""
+        duals = None if self.duals is None else [None if d is None else d.copy()
+                                                 for d in self.duals]
+        return SafetyConstraints(self.sample, np.array(self.margins, dtype=float), duals)
+
+
+def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=None,
+               solver='daqp', margins=None):
+    """Solve a policy QP whose fields are safe at every (goal, constraint point) pair.
+
+    Per goal when there are no more goals than goal features (the usual case: the
+    goals are the feature nodes), otherwise in the lifted form (OSQP).
 
     Parameters
     ----------
-    basis : HarmonicBasis
     features : GoalFeatures
     goals : ndarray, shape (M, 2)
         Goals whose fields must be safe, metres.
-    points, normals : ndarray, shape (R, 2)
-        Constraint points and inward normals.
-    margins : ndarray, shape (M,)
-        Required inward speed per goal, m/s.
+    constraints : SafetyConstraints
+        Points (with their normal derivatives) and warm-start multipliers.
     fit : list of (B, c, weight), optional
         Per-goal fit terms (see :class:`GoalBlock`); None for the minimum-norm QP.
     ridge : float
     warm_start : ndarray, shape (F, K), optional
+        OSQP warm start.
     solver : str
-        ``'nnls'`` (exact least-distance programme) or ``'osqp'``, for the per-goal
-        split; the lifted form always uses OSQP.
+        ``'daqp'``, ``'nnls'`` or ``'osqp'`` for the per-goal split; the lifted form
+        always uses OSQP.
+    margins : ndarray, shape (M,), optional
+        Required inward speed per goal (default ``constraints.margins``), m/s.
 
     Returns
     -------
     QpResult
     """
+    margins = constraints.margins if margins is None else margins
     s_goals = features(goals)
     blocks = []
     for j, g in enumerate(goals):
-        A, b = normalised_rows(basis, points, normals, g, margins[j])
+        A, b = constraints.sample.rows(g, margins[j])
         blk = GoalBlock(s_goals[j], A, b)
         if fit is not None:
             blk.B, blk.c, blk.weight = fit[j]
@@ -200,12 +335,13 @@ def solve_safe(basis, features, goals, points, normals, margins, fit=None, ridge
         # OSQP needs 20-40k ADMM iterations on the harder waypoints' blocks.
         kwargs = {'eps': 1e-4, 'max_iter': 200000} if solver == 'osqp' else {}
         return solve_per_goal(blocks, s_goals, ridge=ridge, min_norm=fit is None,
-                              warm_start=warm_start, solver=solver, **kwargs)
+                              warm_start=warm_start, solver=solver,
+                              duals=constraints.duals, **kwargs)
     return solve_policy_qp(blocks, ridge=ridge, min_norm=fit is None, warm_start=warm_start)
 
 
-def solve_with_cuts(basis, features, panels, waypoint, config, points, normals, margins,
-                    fit=None, warm_start=None, log=None, max_rounds=None):
+def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=None,
+                    warm_start=None, log=None, max_rounds=None):
     """Solve a policy QP, then add cutting planes until the dense check passes.
 
     The dense check (a finer goal grid, a boundary sample ``dense_factor`` times
@@ -217,15 +353,14 @@ def solve_with_cuts(basis, features, panels, waypoint, config, points, normals, 
 
     Parameters
     ----------
-    basis : HarmonicBasis
-    features : GoalFeatures
-    panels : Panels
+    policy_template : FatasPolicy
+        Gives the basis, goal features and speed law (its weights are not used).
     waypoint : Waypoint
     config : TrainingConfig
-    points, normals : ndarray, shape (R, 2)
-        Constraint points and inward normals to start from.
-    margins : ndarray, shape (M,)
-        Margin per training goal (the RBF centres), m/s.
+    constraints : SafetyConstraints
+        Updated in place: cuts, raised margins, multipliers.
+    dense : BoundarySample
+        The dense check's sample.
     fit : list of (B, c, weight), optional
         Per-goal fit terms; None for the minimum-norm QP.
     warm_start : ndarray, shape (F, K), optional
@@ -236,17 +371,19 @@ def solve_with_cuts(basis, features, panels, waypoint, config, points, normals, 
     Returns
     -------
     W_free : ndarray, shape (F, K)
-    constraints : tuple
-        ``(points, normals, margins)`` finally imposed.
     rounds : list of dict
         Per round: sizes, solver time and status, dense worst margin.
+
+    Raises
+    ------
+    InfeasibleError
+        If the rows are infeasible already at the base margin in the first round.
     """
+    features = policy_template.features
     goals = features.centers
-    margins = np.array(margins, dtype=float)
-    dense_count = config.safety_points_per_panel * config.dense_factor
-    dense_pts, dense_nrm = panels.sample(np.linspace(0.0, 1.0, dense_count))
     dense_goals = region_goal_grid(waypoint, config.dense_goal_grid)
     nearest = np.argmin(np.sum((dense_goals[:, None] - goals[None]) ** 2, axis=2), axis=1)
+    per_panel = config.safety_points_per_panel * config.dense_factor
     target = 0.5 * config.safety_margin
     rounds = []
     W = None
@@ -254,16 +391,15 @@ def solve_with_cuts(basis, features, panels, waypoint, config, points, normals, 
         max_rounds = config.cutting_plane_rounds
     for round_index in range(max_rounds + 1):
         try:
-            result = solve_safe(basis, features, goals, points, normals, margins, fit=fit,
-                                ridge=config.ridge, warm_start=W if W is not None
-                                else warm_start, solver=config.qp_solver)
-        except RuntimeError:
-            if W is None or np.allclose(margins, config.safety_margin):
+            result = solve_safe(features, goals, constraints, fit=fit, ridge=config.ridge,
+                                warm_start=W if W is not None else warm_start,
+                                solver=config.qp_solver)
+        except InfeasibleError:
+            if W is None or np.allclose(constraints.margins, config.safety_margin):
                 if W is None:
-                    raise RuntimeError(f'policy QP infeasible for waypoint '
-                                       f'{waypoint.id}') from None
+                    raise
                 break
-            margins[:] = config.safety_margin
+            constraints.margins[:] = config.safety_margin
             continue
         if result.status != 'solved' or not np.all(np.isfinite(result.W_free)):
             if W is None:
@@ -271,45 +407,44 @@ def solve_with_cuts(basis, features, panels, waypoint, config, points, normals, 
                                    f'{result.status}')
             break
         W = result.W_free
-        policy = FatasPolicy.from_free_weights(basis, features, W)
-        dense = dense_margins(policy, dense_pts, dense_nrm, dense_goals)
-        worst = float(dense.min())
-        rounds.append({'round': round_index, 'goals': len(goals), 'points': len(points),
-                       'variables': result.n_variables, 'constraints': result.n_constraints,
-                       'setup_s': result.setup_time, 'solve_s': result.solve_time,
-                       'iterations': result.iterations, 'status': result.status,
-                       'dense_worst_margin': worst})
+        if result.duals is not None:
+            constraints.duals = result.duals
+        margins = dense.margins(dense_goals, features(dense_goals) @ W)
+        worst = float(margins.min())
+        rounds.append({'round': round_index, 'goals': len(goals),
+                       'points': len(constraints.sample), 'variables': result.n_variables,
+                       'constraints': result.n_constraints, 'setup_s': result.setup_time,
+                       'solve_s': result.solve_time, 'iterations': result.iterations,
+                       'status': result.status, 'dense_worst_margin': worst})
         if log:
-            log(f'  QP {round_index}: {len(goals)} goals x {len(points)} points, '
+            log(f'  QP {round_index}: {len(goals)} goals x {len(constraints.sample)} points, '
                 f'{result.solve_time + result.setup_time:.2f} s, '
                 f'dense worst margin {worst:+.4f} m/s')
         if worst > 0 or round_index == max_rounds:
             break
         # The worst short point of each panel only: neighbours on the same panel are
         # nearly parallel rows and mostly slow the solver down.
-        low = dense.min(axis=0)
-        panel_of = np.arange(len(dense_pts)) // dense_count
-        bad_points = [idx[np.argmin(low[idx])] for idx in
-                      np.split(np.arange(len(dense_pts)), np.cumsum(np.bincount(panel_of))[:-1])
-                      if low[idx].min() < target]
-        points = np.concatenate([points, dense_pts[bad_points]])
-        normals = np.concatenate([normals, dense_nrm[bad_points]])
+        low = margins.min(axis=0).reshape(-1, per_panel)
+        short = np.flatnonzero(low.min(axis=1) < target)
+        bad_points = short * per_panel + np.argmin(low[short], axis=1)
+        constraints.sample = constraints.sample.extend(dense.take(bad_points))
         # Half the shortfall: the new points already recover part of it, and a margin
         # raised too far makes the QP infeasible.
-        shortfall = 0.5 * np.maximum(target - dense.min(axis=1), 0.0)
+        shortfall = 0.5 * np.maximum(target - margins.min(axis=1), 0.0)
         for j in range(len(goals)):
             mine = shortfall[nearest == j]
             if len(mine):
-                margins[j] += mine.max()
-    return W, (points, normals, margins), rounds
+                constraints.margins[j] += mine.max()
+    return W, rounds
 
 
-def initial_policy(basis, panels, waypoint, config, log=None):
+def initial_policy(basis, panels, waypoint, config, log=None, dense=None, speed_law='paper',
+                   gain=1.0):
     """The safe, convergent minimum-norm policy of eq. 13, with cutting planes.
 
-    The QP is posed for the RBF centres as goals (``p_G``) and the sampled constraint
-    points, with margin ``safety_margin``; :func:`solve_with_cuts` then adds what the
-    dense check finds.
+    The QP is posed for the goal-feature nodes as goals (``p_G``) and the sampled
+    constraint points, with margin ``safety_margin``; :func:`solve_with_cuts` then adds
+    what the dense check finds.
 
     Parameters
     ----------
@@ -319,23 +454,38 @@ def initial_policy(basis, panels, waypoint, config, log=None):
     config : TrainingConfig
     log : callable, optional
         Receives progress strings.
+    dense : BoundarySample, optional
+        The dense check's sample (computed if not given).
+    speed_law : str
+    gain : float
+        Passed to the policy (:class:`FatasPolicy`).
 
     Returns
     -------
     policy : FatasPolicy
     info : dict
         QP sizes and times per round, the final :class:`SafetyReport` (as a dict) and
-        ``constraints``: the ``(points, normals, margins)`` arrays finally imposed.
+        ``constraints``: the :class:`SafetyConstraints` finally imposed.
+
+    Raises
+    ------
+    InfeasibleError
+        If no field of the basis satisfies the safety rows of some training goal.
     """
     t0 = time.perf_counter()
     features = goal_features_for(waypoint, config)
+    template = FatasPolicy.from_free_weights(basis, features,
+                                             np.zeros((len(features), len(basis))),
+                                             speed_law, gain)
+    if dense is None:
+        dense = dense_sample(basis, panels, config)
     points, normals = constraint_points(panels, config)
-    margins = np.full(len(features.centers), config.safety_margin)
-    W, constraints, rounds = solve_with_cuts(basis, features, panels, waypoint, config,
-                                             points, normals, margins, log=log)
-    policy = FatasPolicy.from_free_weights(basis, features, W)
-    report = dense_check(policy, panels, waypoint, config)
+    constraints = SafetyConstraints(BoundarySample.on(basis, points, normals),
+                                    np.full(len(features.centers), config.safety_margin))
+    W, rounds = solve_with_cuts(template, waypoint, config, constraints, dense, log=log)
+    policy = template.with_weights(W)
+    report = dense_check(policy, panels, waypoint, config, sample=dense)
     info = {'qp_rounds': rounds, 'time_s': time.perf_counter() - t0,
-            'margins': constraints[2].tolist(), 'safety': report.to_dict(),
+            'margins': constraints.margins.tolist(), 'safety': report.to_dict(),
             'constraints': constraints}
     return policy, info

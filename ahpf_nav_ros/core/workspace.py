@@ -28,6 +28,7 @@ speed a linear programme could reach was 1e-5 m/s), and with rounded corners it 
 0.11-0.17 m/s for the goals of waypoints 3, 4 and 5.
 """
 
+import functools
 import hashlib
 import json
 import math
@@ -454,6 +455,16 @@ class Workspace:
         pts, single = as_points(points)
         inside = shapely.contains_xy(self.free_space, pts[:, 0], pts[:, 1])
         return bool(inside[0]) if single else inside
+
+    @functools.cached_property
+    def edges(self):
+        """Every edge of the free space's rings as ``x0 y0 x1 y1`` rows, shape (E, 4), m.
+
+        For the compiled inside test of the rollouts (even-odd rule over all rings).
+        """
+        rows = [np.concatenate([ring, np.roll(ring, -1, axis=0)], axis=1)
+                for ring in self.rings()]
+        return np.ascontiguousarray(np.concatenate(rows))
 
     def rings(self):
         """Boundary rings of the free space, interior on the left of travel.
