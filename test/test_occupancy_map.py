@@ -205,7 +205,7 @@ def test_sixteen_bit_image(tmp_path):
     assert np.array_equal(grid.free, om.read_map(write_grid(tmp_path, room())).free)
 
 
-def test_specks_are_dropped(tmp_path):
+def test_specks_stay_obstacles_unless_min_area_says_otherwise(tmp_path):
     pixels = room(60, 40)
     pixels[10, 10] = om.PIXEL_OCCUPIED             # one pixel
     pixels[10, 20:22] = om.PIXEL_OCCUPIED          # two pixels
@@ -213,17 +213,23 @@ def test_specks_are_dropped(tmp_path):
     pixels[5:15, 40:50] = om.PIXEL_OCCUPIED        # a block with a free speck inside
     pixels[9:11, 44:46] = om.PIXEL_FREE
     path = write_grid(tmp_path, pixels)
+    # By default every blocked cell stays blocked: the lone pixels come back as their
+    # own squares (Nav2's depot has 3-cell columns that the old default erased).
     boundary, holes = om.free_space_from_map(path, [[0.2, 0.2]])
-    assert len(holes) == 2
-    centres = sorted((round(h.centroid.x, 3), round(h.centroid.y, 3)) for h in holes)
-    # Image row r, column c -> centre (c + 0.5, H - r - 0.5) cells.
-    assert centres == [(32 * RES, (40 - 22) * RES), (45 * RES, (40 - 10) * RES)]
+    assert len(holes) == 4
+    # Image row r, column c -> square [c, c + 1] x [H - r - 1, H - r] cells.
+    squares = [box(10 * RES, 29 * RES, 11 * RES, 30 * RES),
+               box(20 * RES, 29 * RES, 22 * RES, 30 * RES)]
+    for square in squares:
+        assert any(h.symmetric_difference(square).area < 1e-12 for h in holes)
     # The free speck inside the block is another component, not part of the result.
     region = as_region(boundary, holes)
     assert not region.contains(Point(45 * RES, 30 * RES))
 
-    _, holes = om.free_space_from_map(path, [[0.2, 0.2]], min_area=0.0)
-    assert len(holes) == 4
+    # min_area counts whole cells: 2.5 cells drops the one- and two-pixel specks only.
+    _, holes = om.free_space_from_map(path, [[0.2, 0.2]], min_area=2.5 * RES ** 2)
+    centres = sorted((round(h.centroid.x, 3), round(h.centroid.y, 3)) for h in holes)
+    assert centres == [(32 * RES, (40 - 22) * RES), (45 * RES, (40 - 10) * RES)]
     _, holes = om.free_space_from_map(path, [[0.2, 0.2]], min_area=20 * RES ** 2)
     assert len(holes) == 1
 

@@ -26,6 +26,18 @@ waypoints is kept; the result is the *raw* free space, before the disk robot is
 accounted for (``workspace.py`` shrinks the boundary and grows the holes by the robot
 radius).
 
+**The free space never covers a blocked cell.** Marching squares cuts an eighth of a
+cell off every convex corner of an obstacle, and simplification moves edges by up to
+its tolerance either way: on Nav2's depot map the polygon used to cover 1.07 m^2 of
+occupied cells (0.48 m^2 unsimplified), and speck removal erased its 3-cell columns.
+Now every piece of the simplified polygon that lies on a blocked cell is cut out
+along with the convex hull of it and the edge it hangs on (the edge becomes a short
+chain through the deepest blocked corners), then the result is simplified once more
+and cut again; the check is against the exact union of the blocked cells' squares
+(:func:`blocked_cells`). Edges on cell edges (every axis-aligned wall) do not move.
+Occupied specks are obstacles like any other: only an explicit ``min_area`` fills small
+ones in, the one deliberate exception.
+
 :func:`rasterise_polygons` and :func:`write_map` do the reverse (polygons to a map
 file); the warehouse example and the round-trip tests use them.
 """
@@ -55,15 +67,18 @@ FREE = 0
 OCCUPIED = 100
 UNKNOWN = -1
 
-#: Default speck size, in cells squared. A lone occupied pixel has a marching-squares
-#: area of 0.5 cell^2 and a 2 x 1 blob 1.5; a 2 x 2 block (3.5) is kept, as a real
-#: obstacle of two cells across is no longer plausibly sensor noise.
-DEFAULT_MIN_AREA_CELLS = 3.0
+#: Default speck size: 0, every occupied or unknown cell stays an obstacle. The old
+#: default (3 cells^2) erased the 3-cell columns of Nav2's depot map.
+DEFAULT_MIN_AREA_CELLS = 0.0
 #: Default simplification tolerance, in cells. Marching squares turns an edge at a
 #: shallow angle into a staircase of half-cell steps whose normals swing by 45 degrees;
 #: 0.75 cell straightened them on the test maps (0.5 did not), and keeps the result
 #: within about a cell of the contour, itself within half a cell of the true edge.
 DEFAULT_SIMPLIFY_CELLS = 0.75
+
+#: Overlap (cells^2) below which a piece of free polygon over a blocked cell is read as
+#: floating-point noise of edges that lie on cell edges (it is ~1e-12 when it is noise).
+_OVERLAP_NOISE_CELLS2 = 1e-9
 
 #: Pixel values map_saver writes (trinary): free, occupied, unknown.
 PIXEL_FREE = 254
@@ -142,6 +157,28 @@ class OccupancyMap:
         cols = np.floor(u).astype(int)
         rows = self.shape[0] - 1 - np.floor(v).astype(int)
         return rows, cols
+
+    def blocked_at(self, points):
+        """Whether each point lies in a cell that is not free, or outside the image.
+
+        Parameters
+        ----------
+        points : array_like, shape (N, 2)
+            Map-frame positions, metres.
+
+        Returns
+        -------
+        ndarray of bool, shape (N,)
+            True for occupied, unknown (and, in scale / raw mode, partially occupied)
+            cells and for points off the image.
+        """
+        pts = np.asarray(points, dtype=float).reshape(-1, 2)
+        rows, cols = self.cell_of(pts)
+        height, width = self.shape
+        inside = (rows >= 0) & (rows < height) & (cols >= 0) & (cols < width)
+        out = np.ones(len(pts), dtype=bool)
+        out[inside] = ~self.free[rows[inside], cols[inside]]
+        return out
 
 
 # ---------------------------------------------------------------------- reading
@@ -436,8 +473,10 @@ def free_space_from_grid(grid, keep_points, min_area=None, simplify_tolerance=No
     keep_points : array_like, shape (N, 2)
         Map-frame points (metres) that must lie in the kept free region.
     min_area : float, optional
-        Obstacle holes smaller than this (m^2) are filled in as free; default
-        ``DEFAULT_MIN_AREA_CELLS * resolution**2``.
+        Blocked specks (8-connected groups of blocked cells clear of the image border)
+        of fewer cells than this area (m^2) are made free before contouring; default
+        ``DEFAULT_MIN_AREA_CELLS * resolution**2`` = 0, none. A positive value is the
+        one way to let the free space cover cells the map blocks.
     simplify_tolerance : float, optional
         Douglas-Peucker tolerance, metres; default ``DEFAULT_SIMPLIFY_CELLS *
         resolution``. 0 disables simplification.
@@ -449,7 +488,8 @@ def free_space_from_grid(grid, keep_points, min_area=None, simplify_tolerance=No
     boundary : shapely.geometry.Polygon
         Outer boundary of the kept free region (no interiors), counter-clockwise.
     holes : list of shapely.geometry.Polygon
-        Obstacles inside it, each counter-clockwise.
+        Obstacles inside it, each counter-clockwise. ``boundary`` less the holes
+        covers no part of a cell that is not free (bar specks filled by ``min_area``).
     """
     res = grid.resolution
     min_area = DEFAULT_MIN_AREA_CELLS * res ** 2 if min_area is None else min_area
@@ -479,7 +519,8 @@ def free_space_from_grid(grid, keep_points, min_area=None, simplify_tolerance=No
 
     # Cell units throughout, so that tolerances are resolution-free; metres at the end.
     scale = 1.0 / res
-    components = _nest(_rings_of(grid.free))
+    free = _fill_specks(grid.free, min_area * scale ** 2) if min_area > 0 else grid.free
+    components = _nest(_rings_of(free))
     if not components:
         raise WorkspaceError('map', f'{grid.path!r} has no free cells')
     cell_pts = shapely.points(_world_to_cells(grid, pts))
@@ -506,7 +547,6 @@ def free_space_from_grid(grid, keep_points, min_area=None, simplify_tolerance=No
                     f'{b * res ** 2:.3g} m^2); no path joins them')
         keep = first
     exterior, holes, _ = components[keep]
-    holes = [h for h in holes if h.area >= min_area * scale ** 2]
     polygon = Polygon(exterior.exterior, [h.exterior for h in holes])
     if tol > 0:
         polygon = polygon.simplify(tol * scale, preserve_topology=True)
@@ -514,10 +554,196 @@ def free_space_from_grid(grid, keep_points, min_area=None, simplify_tolerance=No
         # Not expected (rings never cross, and simplification preserves topology), but
         # downstream offsetting needs a valid polygon, so repair rather than pass it on.
         polygon = polygon.buffer(0)
+    blocked = _blocked_squares(free)
+    polygon = _clear_of_blocked(polygon, blocked, cell_pts, points_key)
+    if tol > 0:
+        # The cuts bend edges into chains of short ones (depot map: 2,289 -> 3,697
+        # quarter-metre panels); simplifying once more by 2/3 of the tolerance and
+        # cutting again straightens most of them (2,957), for 0.4 % of the area.
+        polygon = polygon.simplify(tol * scale * 2 / 3, preserve_topology=True)
+        polygon = _clear_of_blocked(polygon, blocked, cell_pts, points_key)
     polygon = _cells_to_world(grid, polygon)
     boundary = orient(Polygon(polygon.exterior), 1.0)
     holes = [orient(Polygon(ring), 1.0) for ring in polygon.interiors]
     return boundary, holes
+
+
+def _fill_specks(free, min_cells):
+    """``free`` with every blocked speck of fewer than ``min_cells`` cells made free.
+
+    A speck is an 8-connected group of blocked cells that does not touch the image
+    border (so that it lies inside a free region, as a hole would).
+    """
+    from scipy import ndimage
+
+    labels, _ = ndimage.label(~free, structure=np.ones((3, 3), dtype=bool))
+    sizes = np.bincount(labels.ravel())
+    small = sizes < min_cells
+    small[0] = False                                # label 0 is the free cells
+    border = np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]])
+    small[border] = False
+    return free | small[labels]
+
+
+def _blocked_squares(free):
+    """Union of the squares of the cells that are not free, in cell units.
+
+    Includes a one-cell frame around the image: off the map is not free either. Built
+    from one box per run of blocked cells in a row, so the union is exact (cell edges
+    are integers) and quick (a few thousand boxes for a 600 x 300 map).
+
+    Parameters
+    ----------
+    free : ndarray of bool, shape (H, W)
+        Image order (row 0 at the top).
+
+    Returns
+    -------
+    shapely Polygon or MultiPolygon
+        In corner-relative ``(u, v)`` cell coordinates.
+    """
+    height = free.shape[0]
+    blocked = np.pad(~free, 1, constant_values=True).astype(np.int8)
+    edges = np.diff(np.pad(blocked, ((0, 0), (1, 1))), axis=1)
+    rows, starts = np.nonzero(edges == 1)
+    _, ends = np.nonzero(edges == -1)
+    # np.nonzero walks row by row, so the k-th start and the k-th end are one run.
+    # Padded row r is image row r - 1, whose cells span v in [H - r, H - r + 1].
+    v0 = height - rows
+    boxes = shapely.box(starts - 1, v0, ends - 1, v0 + 1)
+    return shapely.union_all(boxes)
+
+
+def _clear_of_blocked(polygon, blocked, keep_points, points_key):
+    """Cut from ``polygon`` every piece of it that lies on a blocked cell, smoothly.
+
+    The pieces are slivers between an edge the simplifier straightened and the cells'
+    staircase (or the eighth-cell chamfers marching squares cuts at convex obstacle
+    corners). Each piece is charged to the edge it is shallowest from among those it
+    touches, and the convex hull of an edge's pieces is cut out: that replaces the edge
+    locally by a chain of a few segments through the deepest blocked corners, instead
+    of putting the staircase back. A hull stays within its pieces' depth of the edge
+    (at most about the simplification tolerance plus half a cell), so the cut is local.
+
+    Parameters
+    ----------
+    polygon : shapely Polygon
+        Free region, cell units.
+    blocked : shapely geometry
+        :func:`_blocked_squares`.
+    keep_points : shapely Points, shape (N,)
+        Cell-unit points whose part is kept should a cut split the region.
+    points_key : str
+        Key for the error raised if they end up in different parts.
+
+    Returns
+    -------
+    shapely Polygon
+        Inside ``polygon`` and overlapping no blocked cell by more than
+        ``_OVERLAP_NOISE_CELLS2``.
+    """
+    for _ in range(3):
+        overlap = polygon.intersection(blocked)
+        pieces = [p for p in shapely.get_parts(overlap)
+                  if p.geom_type == 'Polygon' and p.area > _OVERLAP_NOISE_CELLS2]
+        if not pieces:
+            return polygon
+        edges = []
+        for ring in [polygon.exterior] + list(polygon.interiors):
+            xy = np.asarray(ring.coords)
+            edges.extend(shapely.linestrings(np.stack([xy[:-1], xy[1:]], axis=1)))
+        piece_idx, edge_idx = shapely.STRtree(edges).query(pieces, predicate='intersects')
+        owner = {}
+        for i, k in zip(piece_idx, edge_idx):
+            depth = shapely.distance(edges[k], shapely.points(
+                shapely.get_coordinates(pieces[i]))).max()
+            if i not in owner or depth < owner[i][0]:
+                owner[i] = (depth, k)
+        groups = {}
+        for i, piece in enumerate(pieces):
+            # A piece touching no edge is not expected; cut it out exactly.
+            groups.setdefault(owner[i][1] if i in owner else -1 - i, []).append(piece)
+        # The hull includes the whole edge, so the edge becomes a chain from its start
+        # through the deepest blocked corners to its end: no new short edges.
+        cuts = [shapely.union(shapely.multipolygons(group), edges[key]).convex_hull
+                if key >= 0 else group[0] for key, group in groups.items()]
+        polygon = _part_holding(polygon.difference(shapely.union_all(cuts)), keep_points,
+                                points_key)
+    # Not reached on any map tried; the exact difference is safe but leaves cell steps.
+    return _part_holding(polygon.difference(blocked), keep_points, points_key)
+
+
+def _part_holding(region, keep_points, points_key):
+    """The polygon of ``region`` nearest the keep points (all of them, or an error)."""
+    parts = [p for p in shapely.get_parts(region) if p.geom_type == 'Polygon']
+    if not parts:
+        raise WorkspaceError('map', 'no free space is left once it is kept clear of the '
+                             'blocked cells')
+    if len(parts) == 1:
+        return parts[0]
+    if len(keep_points) == 0:
+        return max(parts, key=lambda p: p.area)
+    dist = shapely.distance(np.array(parts, dtype=object)[:, None], keep_points[None, :])
+    nearest = np.argmin(dist, axis=0)
+    if np.any(nearest != nearest[0]):
+        i = int(np.flatnonzero(nearest != nearest[0])[0])
+        raise WorkspaceError(points_key, f'{points_key}[0] and {points_key}[{i}] are joined '
+                             'only through a passage narrower than about a cell, which '
+                             'keeping the free space clear of the blocked cells closes')
+    return parts[int(nearest[0])]
+
+
+def blocked_cells(grid):
+    """The squares of every cell that is not free, plus a one-cell frame, in metres.
+
+    What the free space of :func:`free_space_from_grid` is kept clear of: occupied and
+    unknown cells (and in ``scale`` / ``raw`` mode partially occupied ones), with the
+    ring of cells just off the image, as off the map is not free either.
+
+    Parameters
+    ----------
+    grid : OccupancyMap
+
+    Returns
+    -------
+    shapely Polygon or MultiPolygon
+        Map frame, metres.
+    """
+    return _cells_to_world(grid, _blocked_squares(grid.free))
+
+
+def disc_overlap_test(blocked, radius, quad_segs=16):
+    """A test whether a disc at each point overlaps ``blocked``.
+
+    Parameters
+    ----------
+    blocked : shapely geometry
+        What a robot must not touch (e.g. :func:`blocked_cells`), metres.
+    radius : float
+        Disc radius, metres; 0 tests the points themselves (touching is not overlap).
+    quad_segs : int
+        Edges per quarter circle of the buffer. The buffer is grown to circumscribe
+        the true arcs, so the test is strict by at most ``radius * (1 / cos(pi /
+        (4 quad_segs)) - 1)`` (0.6 mm at 0.3 m).
+
+    Returns
+    -------
+    callable
+        ``test(points (N, 2)) -> (N,) bool``, True where the disc overlaps.
+    """
+    radius = float(radius)
+    if radius > 0:
+        grown = blocked.buffer(radius / math.cos(math.pi / (4 * quad_segs)),
+                               quad_segs=quad_segs)
+    else:
+        grown = blocked
+    shapely.prepare(grown)
+
+    def test(points):
+        pts = np.asarray(points, dtype=float).reshape(-1, 2)
+        return shapely.contains_xy(grown, pts[:, 0], pts[:, 1])
+
+    return test
 
 
 def _net_area(component):
@@ -554,8 +780,8 @@ def free_space_from_map(map_yaml_path, keep_points, min_area=None, simplify_tole
         connected free region holding them is kept, every other one dropped. With
         ``N = 0`` the largest region is kept.
     min_area : float, optional
-        Obstacle holes smaller than this (m^2) are treated as noise and filled in;
-        default 3 cells squared.
+        Blocked specks smaller than this (m^2, counted in whole cells) are treated as
+        noise and made free; default 0, every blocked cell is kept blocked.
     simplify_tolerance : float, optional
         Simplification tolerance, metres; default 0.75 cell; 0 disables it.
     **options
