@@ -404,3 +404,108 @@ def test_warehouse_workspace_loads():
     # Boundary length sets the basis size (one function per panel_length of boundary).
     assert ws.free_space.length < 180.0
     assert ws.free_space.length / ws.training_config.panel_length < 450
+
+
+# ---------------------------------------------------------------------- never on a blocked cell
+
+
+def covered(region, grid):
+    """Area (m^2) of ``region`` on cells the map does not mark free."""
+    return region.intersection(om.blocked_cells(grid)).area
+
+
+def test_blocked_cells_and_blocked_at(tmp_path):
+    pixels = room(8, 6)
+    pixels[2, 3] = om.PIXEL_UNKNOWN
+    grid = om.read_map(write_grid(tmp_path, pixels, origin=[1.0, 2.0, 0.0]))
+    blocked = om.blocked_cells(grid)
+    # the one-cell wall ring, the unknown cell and a one-cell frame off the image
+    assert blocked.area == pytest.approx((10 * 8 - 6 * 4 + 1) * RES ** 2)
+    unknown = box(1.0 + 3 * RES, 2.0 + 3 * RES, 1.0 + 4 * RES, 2.0 + 4 * RES)
+    assert unknown.difference(blocked).area == pytest.approx(0.0, abs=1e-12)
+    points = np.array([[1.0 + 3.5 * RES, 2.0 + 3.5 * RES],   # the unknown cell
+                       [1.0 + 1.5 * RES, 2.0 + 1.5 * RES],   # free
+                       [1.0 + 0.5 * RES, 2.0 + 1.5 * RES],   # wall
+                       [0.99, 2.1]])                         # off the image
+    assert grid.blocked_at(points).tolist() == [True, False, True, True]
+    test = om.disc_overlap_test(blocked, 0.0)
+    assert test(points).tolist() == [True, False, True, True]
+    # a disc of 0.6 cell at a free cell centre one cell from the wall reaches it
+    assert om.disc_overlap_test(blocked, 0.6 * RES)(points[1:2]).tolist() == [True]
+    assert om.disc_overlap_test(blocked, 0.4 * RES)(points[1:2]).tolist() == [False]
+
+
+@pytest.mark.parametrize('tolerance', [None, 0.0, 2 * RES])
+def test_free_polygon_covers_no_blocked_cell_on_diagonals_and_curves(tmp_path, tolerance):
+    # Rotated blocks, a circle and a diagonal wall: marching squares' chamfers and the
+    # simplifier's straight edges both used to reach into blocked cells.
+    boundary = Polygon([(0, 0), (6, 0), (6, 4), (3, 5), (0, 4)])
+    obstacles = [affinity.rotate(box(1, 1, 2.2, 1.6), 23), Point(4, 2.5).buffer(0.4),
+                 affinity.rotate(box(0.5, 2.8, 2.5, 3.0), -31), Point(3.0, 1.0).buffer(0.04)]
+    image, origin = om.rasterise_polygons(boundary, obstacles, RES, wall_thickness=0.2)
+    path = om.write_map(tmp_path / 'm.yaml', image, RES, origin)
+    grid = om.read_map(tmp_path / 'm.yaml')
+    got_boundary, holes = om.free_space_from_grid(grid, [[0.3, 0.3]],
+                                                  simplify_tolerance=tolerance)
+    region = as_region(got_boundary, holes)
+    assert region.is_valid
+    assert covered(region, grid) <= 1e-9
+    # ... and it is still the map: every obstacle a hole, little area lost
+    assert len(holes) == 4
+    free_area = grid.free.sum() * RES ** 2
+    assert region.area > free_area - region.length * RES
+    assert os.path.basename(path) == 'm.pgm'
+
+
+def depot_path():
+    from ahpf_nav_ros.core.map_suite import depot_map_path
+    return depot_map_path()
+
+
+@pytest.mark.parametrize('radius', [0.0, 0.25])
+def test_depot_free_space_covers_no_blocked_cell(radius):
+    from ahpf_nav_ros.core.map_suite import DEPOT_WAYPOINTS
+    from ahpf_nav_ros.core.workspace import Workspace
+
+    path = depot_path()
+    grid = om.read_map(path)
+    boundary, holes = om.free_space_from_grid(grid, DEPOT_WAYPOINTS)
+    region = as_region(boundary, holes)
+    assert covered(region, grid) <= 1e-9
+    ws = Workspace.from_dict({'robot_radius': radius, 'map': path, 'waypoints': [
+        {'id': k, 'center': list(c), 'size': [0.4, 0.4]} for k, c in enumerate(DEPOT_WAYPOINTS)]})
+    assert covered(ws.free_space, grid) <= 1e-9
+    # The depot's columns are 3-cell specks (image rows 45-46, columns 332-333): they
+    # stay obstacles.
+    column = grid.cell_centres()[45, 333]
+    assert grid.blocked_at(column[None]).tolist() == [True]
+    assert not region.contains(Point(column))
+    # Cutting the pieces out costs little: within 0.5 % of the unclipped area.
+    assert region.area > 0.995 * 436.9
+
+
+@pytest.mark.parametrize('radius', [0.0, 0.22])
+def test_warehouse_free_space_covers_no_blocked_cell(radius):
+    from ahpf_nav_ros.core.workspace import Workspace
+
+    script = runpy.run_path(os.path.join(ROOT, 'scripts', 'make_warehouse_map.py'))
+    path = os.path.join(ROOT, 'config', 'warehouse_map.yaml')
+    grid = om.read_map(path)
+    ws = Workspace.from_dict({'robot_radius': radius, 'map': path, 'waypoints': [
+        {'id': w[0], 'center': list(w[1]), 'size': [0.4, 0.4]} for w in script['WAYPOINTS']]})
+    assert covered(ws.free_space, grid) <= 1e-9
+
+
+@pytest.mark.parametrize('seed', [0, 7, 1, 19])      # robot radius 0, 0, 0.13, 0.25 m
+def test_generated_map_free_space_covers_no_blocked_cell(tmp_path, seed):
+    from ahpf_nav_ros.core import floor_plans
+    from ahpf_nav_ros.core.workspace import Workspace
+
+    plan = floor_plans.generate(seed)
+    path = floor_plans.write_map_form(plan, tmp_path, stem='p')
+    grid = om.read_map(tmp_path / 'p_map.yaml')
+    boundary, holes = om.free_space_from_grid(grid, [w['center'] for w in plan['waypoints']])
+    assert covered(as_region(boundary, holes), grid) <= 1e-9
+    ws = Workspace.from_yaml(path)
+    assert ws.robot_radius == plan['robot_radius']
+    assert covered(ws.free_space, grid) <= 1e-9
