@@ -1,0 +1,280 @@
+"""Does every map of the suite train with the defaults? One table row per map.
+
+For each map of :mod:`ahpf_nav_ros.core.map_suite` (no ``training:`` overrides):
+free-space boundary length, holes, panels of the default basis; whether
+``train_workspace`` succeeds with the defaults (a failure is recorded with its error
+line, never ends the table); the worst dense safety margin and the training time per
+waypoint from the manifest; cost / V* (fast marching on the same free space) mean and
+worst over the transitions between waypoint centres; and how many of ``--trials``
+random trajectories (starts uniform in the free space, goals uniform in a random
+waypoint's region) touch a blocked cell of the map (map-based workspaces) or a raw
+obstacle or the raw boundary, with the robot's radius (polygon workspaces).
+
+    .venv/bin/python benchmarks/bench_maps.py --check              # build only (seconds)
+    .venv/bin/python benchmarks/bench_maps.py --maps paper,pillars --jobs 2
+    .venv/bin/python benchmarks/bench_maps.py --count 20 --jobs 2 --json maps.json
+
+Progress goes to stderr, the table to stdout. ``--method initial`` trains the safe
+initial policies only (the feasibility question, minutes faster); ``--vstar-resolution``
+and ``--trials`` trade accuracy for time.
+"""
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from ahpf_nav_ros.core import map_suite, pipeline
+from ahpf_nav_ros.core.basis import build_basis
+from ahpf_nav_ros.core.policy_set import PolicySet
+from ahpf_nav_ros.core.rollout import LEFT_WORKSPACE, TIMED_OUT, policy_field, rollout
+from ahpf_nav_ros.evaluation.report import v_star_matrix
+from ahpf_nav_ros.evaluation.tables import ratio_stats
+
+COLUMNS = [('map', 10, 's'), ('kind', 7, 's'), ('size m', 9, 's'), ('r m', 4, '.2f'),
+           ('bound m', 7, '.1f'), ('holes', 5, 'd'), ('panels', 6, 'd'),
+           ('feasible', 8, 's'), ('margin', 7, '+.3f'), ('s/wp', 6, '.1f'),
+           ('c/V* mean', 9, '.2f'), ('worst', 6, '.2f'), ('left', 9, 's')]
+
+
+def log(message):
+    print(message, file=sys.stderr, flush=True)
+
+
+def feasibility_check(workspace):
+    """HOOK (issue 10, item 5): the trainer's feasibility step, once the lead lands it.
+
+    Looks for ``ahpf_nav_ros.core.pipeline.check_workspace(workspace)`` (the function
+    behind ``train_policies --check``); returns None while the trainer has none, else
+    what it returns. Adapt the name here when it lands.
+    """
+    check = getattr(pipeline, 'check_workspace', None)
+    if check is None:
+        return None
+    return check(workspace)
+
+
+def uniform_in(polygon, count, rng):
+    """``count`` points uniform in a shapely polygon (rejection from its bounds)."""
+    xmin, ymin, xmax, ymax = polygon.bounds
+    import shapely
+
+    out = np.zeros((0, 2))
+    while len(out) < count:
+        cand = rng.uniform([xmin, ymin], [xmax, ymax], size=(2 * count, 2))
+        out = np.vstack([out, cand[shapely.contains_xy(polygon, cand[:, 0], cand[:, 1])]])
+    return out[:count]
+
+
+def random_trajectories(entry, policy_set, trials, seed):
+    """Roll out ``trials`` random start/goal pairs; count those touching blocked space.
+
+    Returns
+    -------
+    dict
+        ``trials``, ``left`` (touching blocked), ``timed_out``, ``examples`` (up to five
+        ``[start, goal]`` pairs that left).
+    """
+    ws = entry.workspace
+    config = ws.training_config
+    rng = np.random.default_rng(seed)
+    ids = policy_set.waypoint_ids
+    starts = uniform_in(ws.free_space, trials, rng)
+    which = rng.integers(len(ids), size=trials)
+    collides = entry.collision_test()
+    left = timed_out = 0
+    examples = []
+    for k, wid in enumerate(ids):
+        rows = np.flatnonzero(which == k)
+        if not len(rows):
+            continue
+        wp = ws.waypoint(wid)
+        goals = rng.uniform(wp.lower, wp.upper, size=(len(rows), 2))
+        res = rollout(policy_field(policy_set.policy(wid), goals), starts[rows], goals,
+                      ws.alpha, ws.beta, contains=lambda p: ~collides(p),
+                      max_time=config.rollout_max_time, max_step=config.rollout_max_step,
+                      max_dt=config.rollout_max_dt, tolerance=config.rollout_tolerance)
+        out = np.flatnonzero(res.status == LEFT_WORKSPACE)
+        left += len(out)
+        timed_out += int(np.sum(res.status == TIMED_OUT))
+        examples += [[starts[rows[i]].tolist(), goals[i].tolist()] for i in out[:5]]
+    return {'trials': trials, 'left': left, 'timed_out': timed_out, 'examples': examples[:5]}
+
+
+def train_and_judge(entry, args, row):
+    """Train with the defaults into a temporary directory and fill in ``row``."""
+    ws = entry.workspace
+    config = ws.training_config
+    if args.method:
+        config = replace(config, method=args.method)
+    with tempfile.TemporaryDirectory(prefix=f'bench_maps_{entry.name}_') as out:
+        t0 = time.perf_counter()
+        try:
+            pipeline.train_workspace(ws, out, config=config, seed=args.seed, jobs=args.jobs,
+                                     log=lambda m: log(f'  [{entry.name}] {m}'))
+        except Exception as exc:  # noqa: BLE001 - any failure is a row, not a crash
+            text = f'{type(exc).__name__}: {exc}'.strip().splitlines()
+            row.update(feasible=False, error=text[0] if text else type(exc).__name__,
+                       train_s=time.perf_counter() - t0)
+            log(f'[{entry.name}] training failed: {row["error"]}')
+            return
+        row['train_s'] = time.perf_counter() - t0
+        policy_set = PolicySet.load(out)
+        manifest = policy_set.manifest
+    entries = manifest.get('waypoints', [])
+    margins = [e['safety']['worst_margin'] for e in entries if e.get('safety')]
+    failed = sorted(policy_set.failed)
+    passed = all(e.get('safety', {}).get('passed', False) for e in entries
+                 if e['id'] not in policy_set.failed)
+    row['feasible'] = bool(not failed and passed)
+    if failed:
+        row['error'] = f'waypoints {failed} failed: ' + '; '.join(
+            str(policy_set.failed[w]) for w in failed)[:300]
+    row['worst_margin'] = min(margins) if margins else math.nan
+    per_wp = list((manifest.get('timings') or {}).get('per_waypoint_s', {}).values())
+    row['s_per_waypoint'] = float(np.mean(per_wp)) if per_wp else math.nan
+    row['s_per_waypoint_max'] = float(np.max(per_wp)) if per_wp else math.nan
+
+    ids, costs = policy_set.transition_costs('final')
+    centres = {wp.id: np.asarray(wp.center, dtype=float) for wp in ws.waypoints}
+    log(f'[{entry.name}] V* by fast marching ({len(ids)} goals) ...')
+    v_star, _, notes = v_star_matrix(ws, ids, centres, args.vstar_resolution,
+                                     args.vstar_shifts, log=log, label=entry.name)
+    stats = ratio_stats(ids, costs, v_star)
+    row.update(cost_ratio_mean=stats['mean'], cost_ratio_worst=stats['worst'],
+               worst_transition=stats['worst_transition'], failed_transitions=stats['failed'],
+               vstar_notes=notes)
+    if policy_set.waypoint_ids:
+        log(f'[{entry.name}] {args.trials} random trajectories ...')
+        row['trajectories'] = random_trajectories(entry, policy_set, args.trials, args.seed)
+
+
+def bench_map(name, args, cache):
+    """One row of the table (a dict); never raises."""
+    row = {'map': name}
+    t0 = time.perf_counter()
+    try:
+        entry = map_suite.load(name, cache)
+        ws = entry.workspace
+        xmin, ymin, xmax, ymax = ws.boundary.bounds
+        length, holes = map_suite.boundary_stats(ws)
+        panels, _ = build_basis(ws, ws.training_config)
+        row.update(kind=entry.kind, source=entry.source, size=[xmax - xmin, ymax - ymin],
+                   robot_radius=ws.robot_radius, boundary_m=length, holes=holes,
+                   panels=len(panels), waypoints=len(ws.waypoints))
+    except Exception as exc:  # noqa: BLE001 - a map that does not build is a row too
+        row.update(feasible=False, error=f'{type(exc).__name__}: {exc}'.splitlines()[0])
+        log(f'[{name}] does not build: {row["error"]}')
+        return row
+    log(f'[{name}] {entry.kind}, {length:.1f} m of boundary, {holes} holes, '
+        f'{len(panels)} panels, {len(ws.waypoints)} waypoints')
+    if args.check:
+        check = feasibility_check(ws)
+        row['check'] = None if check is None else str(check)
+    else:
+        train_and_judge(entry, args, row)
+    row['bench_s'] = time.perf_counter() - t0
+    return row
+
+
+def _cell(row, key, fmt):
+    value = row.get(key)
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return '-'
+    return format(value, fmt)
+
+
+def format_row(row):
+    size = row.get('size')
+    traj = row.get('trajectories')
+    feasible = row.get('feasible')
+    cells = {
+        'map': row['map'], 'kind': row.get('kind', '-'),
+        'size m': f'{size[0]:.1f}x{size[1]:.1f}' if size else '-',
+        'feasible': '-' if feasible is None else ('yes' if feasible else 'NO'),
+        'left': f'{traj["left"]}/{traj["trials"]}' if traj else '-',
+    }
+    keys = {'r m': 'robot_radius', 'bound m': 'boundary_m', 'holes': 'holes',
+            'panels': 'panels', 'margin': 'worst_margin', 's/wp': 's_per_waypoint',
+            'c/V* mean': 'cost_ratio_mean', 'worst': 'cost_ratio_worst'}
+    out = []
+    for title, width, fmt in COLUMNS:
+        text = cells[title] if title in cells else _cell(row, keys[title], fmt)
+        out.append(f'{text:>{width}}' if title != 'map' else f'{text:<{width}}')
+    line = ' '.join(out)
+    if row.get('error'):
+        line += f'  {row["error"][:160]}'
+    return line
+
+
+def _jsonable(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return _jsonable(value.item())
+    return value
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--maps', help='comma-separated suite names (default: the fixed '
+                        'maps and gen-00 .. gen-{count-1}; "ci" for the CI subset)')
+    parser.add_argument('--count', type=int, default=map_suite.DEFAULT_COUNT,
+                        help='generated maps in the default list (default %(default)s)')
+    parser.add_argument('--check', action='store_true',
+                        help='only build every workspace and basis (and the trainer\'s '
+                        'feasibility check, once there is one)')
+    parser.add_argument('--jobs', type=int, default=1, help='training processes')
+    parser.add_argument('--seed', type=int, default=0, help='training and sampling seed')
+    parser.add_argument('--method', choices=('qp', 'pgd', 'initial'),
+                        help='override the default optimiser (e.g. initial: safe initial '
+                        'policies only)')
+    parser.add_argument('--trials', type=int, default=1000,
+                        help='random start/goal pairs per map (default %(default)s)')
+    parser.add_argument('--vstar-resolution', type=float, default=0.05,
+                        help='coarse fast-marching grid for V*, m (default %(default)s)')
+    parser.add_argument('--vstar-shifts', type=int, default=2,
+                        help='shifted grids per resolution for V* (default %(default)s)')
+    parser.add_argument('--cache', help='directory for the generated Nav2 maps '
+                        '(default: a temporary one)')
+    parser.add_argument('--json', help='write the rows to this file')
+    args = parser.parse_args(argv)
+    if args.maps == 'ci':
+        names = list(map_suite.CI)
+    elif args.maps:
+        names = [n.strip() for n in args.maps.split(',') if n.strip()]
+    else:
+        names = map_suite.names(args.count)
+    with tempfile.TemporaryDirectory(prefix='bench_maps_') as tmp:
+        cache = args.cache or tmp
+        print(' '.join(f'{t:<{w}}' if t == 'map' else f'{t:>{w}}' for t, w, _ in COLUMNS),
+              flush=True)
+        rows = []
+        for k, name in enumerate(names):
+            log(f'--- {name} ({k + 1}/{len(names)})')
+            row = bench_map(name, args, cache)
+            rows.append(row)
+            print(format_row(row), flush=True)
+    if not args.check:
+        judged = [r for r in rows if r.get('feasible') is not None]
+        ok = sum(bool(r.get('feasible')) for r in judged)
+        print(f'feasible with the defaults: {ok} of {len(judged)}')
+    if args.json:
+        with open(args.json, 'w', encoding='utf-8') as stream:
+            json.dump({'args': vars(args), 'rows': _jsonable(rows)}, stream, indent=1)
+        log(f'wrote {os.path.abspath(args.json)}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
