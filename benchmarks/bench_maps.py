@@ -20,7 +20,6 @@ and ``--trials`` trade accuracy for time.
 """
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -34,7 +33,7 @@ from ahpf_nav_ros.core import map_suite, pipeline
 from ahpf_nav_ros.core.basis import build_basis
 from ahpf_nav_ros.core.policy_set import PolicySet
 from ahpf_nav_ros.core.rollout import LEFT_WORKSPACE, TIMED_OUT, policy_field, rollout
-from ahpf_nav_ros.evaluation.report import v_star_matrix
+from ahpf_nav_ros.evaluation.report import v_star_matrix, write_json
 from ahpf_nav_ros.evaluation.tables import ratio_stats
 
 COLUMNS = [('map', 10, 's'), ('kind', 7, 's'), ('size m', 9, 's'), ('r m', 4, '.2f'),
@@ -213,18 +212,6 @@ def format_row(row):
     return line
 
 
-def _jsonable(value):
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.generic):
-        return _jsonable(value.item())
-    return value
-
-
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--maps', help='comma-separated suite names (default: the fixed '
@@ -270,8 +257,7 @@ def main(argv=None):
         ok = sum(bool(r.get('feasible')) for r in judged)
         print(f'feasible with the defaults: {ok} of {len(judged)}')
     if args.json:
-        with open(args.json, 'w', encoding='utf-8') as stream:
-            json.dump({'args': vars(args), 'rows': _jsonable(rows)}, stream, indent=1)
+        write_json({'args': vars(args), 'rows': rows}, args.json)
         log(f'wrote {os.path.abspath(args.json)}')
     return 0
 
