@@ -14,6 +14,11 @@ obstacle or the raw boundary, with the robot's radius (polygon workspaces).
     .venv/bin/python benchmarks/bench_maps.py --maps paper,pillars --jobs 2
     .venv/bin/python benchmarks/bench_maps.py --count 20 --jobs 2 --json maps.json
 
+Two more columns say what may make the trainer fail: ``gap m``, the narrowest gap of
+the inflated free space (doors, corridors, behind shelves, between pillars), and
+``wall m``, its thinnest wall or obstacle (with ``robot_radius: 0`` a 0.1 m partition is
+0.1 m, thinner than the default source offset, 0.4 x 0.25 m). The JSON rows also give
+the source clearance (how close a panel's source copy comes to the free space).
 Progress goes to stderr, the table to stdout. ``--method initial`` trains the safe
 initial policies only (the feasibility question, minutes faster); ``--vstar-resolution``
 and ``--trials`` trade accuracy for time.
@@ -28,6 +33,7 @@ import time
 from dataclasses import replace
 
 import numpy as np
+import shapely
 
 from ahpf_nav_ros.core import map_suite, pipeline
 from ahpf_nav_ros.core.basis import build_basis
@@ -39,7 +45,8 @@ from ahpf_nav_ros.evaluation.tables import ratio_stats
 COLUMNS = [('map', 10, 's'), ('kind', 7, 's'), ('size m', 9, 's'), ('r m', 4, '.2f'),
            ('bound m', 7, '.1f'), ('holes', 5, 'd'), ('panels', 6, 'd'),
            ('feasible', 8, 's'), ('margin', 7, '+.3f'), ('s/wp', 6, '.1f'),
-           ('c/V* mean', 9, '.2f'), ('worst', 6, '.2f'), ('left', 9, 's')]
+           ('c/V* mean', 9, '.2f'), ('worst', 6, '.2f'), ('left', 9, 's'),
+           ('gap m', 5, '.2f'), ('wall m', 6, '.2f')]
 
 
 def log(message):
@@ -59,11 +66,70 @@ def feasibility_check(workspace):
     return check(workspace)
 
 
+def narrowest_features(workspace, spacing=0.02, reach=1.0):
+    """Narrowest gap and thinnest wall of the inflated free space, metres.
+
+    Points ``spacing`` apart along every boundary ring are paired when closer than
+    ``reach`` and far apart along the boundary (another ring, or more than 1.5 times
+    their distance along the same ring, which leaves out corners); a pair whose
+    midpoint is free spans a gap (a door, a corridor, behind a shelf), one whose
+    midpoint is blocked spans a wall or an obstacle.
+
+    Returns
+    -------
+    gap, wall : float
+        The smallest of each (inf when there is none within ``reach``).
+    """
+    from scipy.spatial import cKDTree
+
+    free = workspace.free_space
+    points, ring_of, arc, ring_len = [], [], [], []
+    for k, ring in enumerate([free.exterior] + list(free.interiors)):
+        s = np.arange(0.0, ring.length, spacing)
+        points.append(shapely.get_coordinates(shapely.line_interpolate_point(ring, s)))
+        ring_of.append(np.full(len(s), k))
+        arc.append(s)
+        ring_len.append(np.full(len(s), ring.length))
+    points, ring_of = np.vstack(points), np.concatenate(ring_of)
+    arc, ring_len = np.concatenate(arc), np.concatenate(ring_len)
+    pairs = cKDTree(points).query_pairs(reach, output_type='ndarray')
+    if not len(pairs):
+        return math.inf, math.inf
+    i, j = pairs[:, 0], pairs[:, 1]
+    dist = np.hypot(*(points[i] - points[j]).T)
+    along = np.abs(arc[i] - arc[j])
+    along = np.minimum(along, ring_len[i] - along)
+    apart = (ring_of[i] != ring_of[j]) | (along > 1.5 * dist + 2 * spacing)
+    mid = 0.5 * (points[i] + points[j])
+    inside = shapely.contains_xy(free, mid[:, 0], mid[:, 1])
+    gaps, walls = dist[apart & inside], dist[apart & ~inside]
+    return (float(gaps.min()) if len(gaps) else math.inf,
+            float(walls.min()) if len(walls) else math.inf)
+
+
+def source_clearance(workspace, basis):
+    """How far the basis' sources stay from the free space (m): minimum and a count.
+
+    A source copy is meant to sit outside its own panel, inside the obstacle; behind a
+    wall thinner than the offset it ends up near (or in) the free space on the far side.
+
+    Returns
+    -------
+    minimum : float
+        Smallest distance of a source segment from the free space.
+    close : int
+        Sources nearer the free space than half the offset.
+    """
+    src = basis.sources
+    segments = shapely.linestrings(np.stack([src.starts, src.ends], axis=1))
+    dist = shapely.distance(segments, workspace.free_space)
+    offset = workspace.training_config.panel_offset * workspace.training_config.panel_length
+    return float(dist.min()), int(np.sum(dist < offset / 2))
+
+
 def uniform_in(polygon, count, rng):
     """``count`` points uniform in a shapely polygon (rejection from its bounds)."""
     xmin, ymin, xmax, ymax = polygon.bounds
-    import shapely
-
     out = np.zeros((0, 2))
     while len(out) < count:
         cand = rng.uniform([xmin, ymin], [xmax, ymax], size=(2 * count, 2))
@@ -163,10 +229,15 @@ def bench_map(name, args, cache):
         ws = entry.workspace
         xmin, ymin, xmax, ymax = ws.boundary.bounds
         length, holes = map_suite.boundary_stats(ws)
-        panels, _ = build_basis(ws, ws.training_config)
+        panels, basis = build_basis(ws, ws.training_config)
+        clearance, close = source_clearance(ws, basis)
+        gap, wall = narrowest_features(ws)
         row.update(kind=entry.kind, source=entry.source, size=[xmax - xmin, ymax - ymin],
                    robot_radius=ws.robot_radius, boundary_m=length, holes=holes,
-                   panels=len(panels), waypoints=len(ws.waypoints))
+                   panels=len(panels), waypoints=len(ws.waypoints),
+                   shortest_panel_m=float(panels.lengths.min()),
+                   narrowest_gap_m=gap, thinnest_wall_m=wall,
+                   source_clearance_m=clearance, sources_near_free_space=close)
     except Exception as exc:  # noqa: BLE001 - a map that does not build is a row too
         row.update(feasible=False, error=f'{type(exc).__name__}: {exc}'.splitlines()[0])
         log(f'[{name}] does not build: {row["error"]}')
@@ -201,7 +272,8 @@ def format_row(row):
     }
     keys = {'r m': 'robot_radius', 'bound m': 'boundary_m', 'holes': 'holes',
             'panels': 'panels', 'margin': 'worst_margin', 's/wp': 's_per_waypoint',
-            'c/V* mean': 'cost_ratio_mean', 'worst': 'cost_ratio_worst'}
+            'c/V* mean': 'cost_ratio_mean', 'worst': 'cost_ratio_worst',
+            'gap m': 'narrowest_gap_m', 'wall m': 'thinnest_wall_m'}
     out = []
     for title, width, fmt in COLUMNS:
         text = cells[title] if title in cells else _cell(row, keys[title], fmt)

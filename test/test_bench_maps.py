@@ -1,0 +1,39 @@
+"""benchmarks/bench_maps.py: the geometry columns and a --check run (no training)."""
+
+import json
+import os
+import runpy
+
+import numpy as np
+import pytest
+
+from ahpf_nav_ros.core import map_suite
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+BENCH = runpy.run_path(os.path.join(ROOT, 'benchmarks', 'bench_maps.py'))
+
+
+def test_narrowest_gap_and_thinnest_wall_of_the_paper_map():
+    ws = map_suite.load('paper').workspace
+    gap, wall = BENCH['narrowest_features'](ws)
+    # the 0.5 m gap between the wall's end (x = 1.9) and the block (x = 2.4), and the
+    # 0.3 m wall itself
+    assert gap == pytest.approx(0.5, abs=0.02)
+    assert wall == pytest.approx(0.3, abs=0.02)
+
+
+def test_uniform_points_stay_in_the_polygon():
+    ws = map_suite.load('paper').workspace
+    pts = BENCH['uniform_in'](ws.free_space, 500, np.random.default_rng(1))
+    assert pts.shape == (500, 2) and np.all(ws.contains(pts))
+
+
+def test_check_run_gives_a_row_per_map_and_records_failures(tmp_path, capsys):
+    out = tmp_path / 'rows.json'
+    assert BENCH['main'](['--check', '--maps', 'paper,gen-x', '--json', str(out)]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[1].split()[:2] == ['paper', 'polygon']
+    assert lines[2].startswith('gen-x') and 'no such suite entry' in lines[2]
+    rows = json.loads(out.read_text())['rows']
+    assert rows[0]['panels'] == 118 and rows[0]['holes'] == 1
+    assert rows[1]['feasible'] is False
