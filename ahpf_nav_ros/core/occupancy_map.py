@@ -642,35 +642,41 @@ def _clear_of_blocked(polygon, blocked, keep_points, points_key):
         Inside ``polygon`` and overlapping no blocked cell by more than
         ``_OVERLAP_NOISE_CELLS2``.
     """
-    for _ in range(3):
-        overlap = polygon.intersection(blocked)
-        pieces = [p for p in shapely.get_parts(overlap)
-                  if p.geom_type == 'Polygon' and p.area > _OVERLAP_NOISE_CELLS2]
-        if not pieces:
-            return polygon
-        edges = []
-        for ring in [polygon.exterior] + list(polygon.interiors):
-            xy = np.asarray(ring.coords)
-            edges.extend(shapely.linestrings(np.stack([xy[:-1], xy[1:]], axis=1)))
-        piece_idx, edge_idx = shapely.STRtree(edges).query(pieces, predicate='intersects')
-        owner = {}
-        for i, k in zip(piece_idx, edge_idx):
-            depth = shapely.distance(edges[k], shapely.points(
-                shapely.get_coordinates(pieces[i]))).max()
-            if i not in owner or depth < owner[i][0]:
-                owner[i] = (depth, k)
-        groups = {}
-        for i, piece in enumerate(pieces):
-            # A piece touching no edge is not expected; cut it out exactly.
-            groups.setdefault(owner[i][1] if i in owner else -1 - i, []).append(piece)
-        # The hull includes the whole edge, so the edge becomes a chain from its start
-        # through the deepest blocked corners to its end: no new short edges.
-        cuts = [shapely.union(shapely.multipolygons(group), edges[key]).convex_hull
-                if key >= 0 else group[0] for key, group in groups.items()]
-        polygon = _part_holding(polygon.difference(shapely.union_all(cuts)), keep_points,
-                                points_key)
-    # Not reached on any map tried; the exact difference is safe but leaves cell steps.
-    return _part_holding(polygon.difference(blocked), keep_points, points_key)
+    pieces = _pieces_on(polygon, blocked)
+    if not pieces:
+        return polygon
+    edges = []
+    for ring in [polygon.exterior] + list(polygon.interiors):
+        xy = np.asarray(ring.coords)
+        edges.extend(shapely.linestrings(np.stack([xy[:-1], xy[1:]], axis=1)))
+    piece_idx, edge_idx = shapely.STRtree(edges).query(pieces, predicate='intersects')
+    owner = {}
+    for i, k in zip(piece_idx, edge_idx):
+        depth = shapely.distance(edges[k], shapely.points(
+            shapely.get_coordinates(pieces[i]))).max()
+        if i not in owner or depth < owner[i][0]:
+            owner[i] = (depth, k)
+    groups = {}
+    for i, piece in enumerate(pieces):
+        # A piece touching no edge is not expected; cut it out exactly.
+        groups.setdefault(owner[i][1] if i in owner else -1 - i, []).append(piece)
+    # The hull includes the whole edge, so the edge becomes a chain from its start
+    # through the deepest blocked corners to its end: no new short edges.
+    cuts = [shapely.union(shapely.multipolygons(group), edges[key]).convex_hull
+            if key >= 0 else group[0] for key, group in groups.items()]
+    polygon = _part_holding(polygon.difference(shapely.union_all(cuts)), keep_points,
+                            points_key)
+    # Every piece lies inside its cut, so nothing is left but floating-point noise; if
+    # some were, the exact difference is safe (it only leaves cell steps).
+    if _pieces_on(polygon, blocked):
+        polygon = _part_holding(polygon.difference(blocked), keep_points, points_key)
+    return polygon
+
+
+def _pieces_on(polygon, blocked):
+    """The polygons of ``polygon`` on ``blocked`` larger than floating-point noise."""
+    return [p for p in shapely.get_parts(polygon.intersection(blocked))
+            if p.geom_type == 'Polygon' and p.area > _OVERLAP_NOISE_CELLS2]
 
 
 def _part_holding(region, keep_points, points_key):
