@@ -248,7 +248,13 @@ def bench_map(name, args, cache):
         check = feasibility_check(ws)
         row['check'] = None if check is None else str(check)
     else:
-        train_and_judge(entry, args, row)
+        try:
+            train_and_judge(entry, args, row)
+        except Exception as exc:  # noqa: BLE001 - e.g. an unreadable policy directory
+            text = f'{type(exc).__name__}: {exc}'.strip().splitlines()
+            row.setdefault('feasible', False)
+            row['error'] = 'after training: ' + (text[0] if text else type(exc).__name__)
+            log(f'[{name}] {row["error"]}')
     row['bench_s'] = time.perf_counter() - t0
     return row
 
