@@ -109,11 +109,11 @@ class _Layout:
     def obstacles(self):
         return self.walls + self.items
 
-    def clear(self, poly, gap, touching=()):
+    def clear(self, poly, gap):
         """Whether ``poly`` is inside, ``gap`` from the others and off the keep-outs."""
         if not self.boundary.buffer(-gap, join_style='mitre').contains(poly):
             return False
-        others = [o for o in self.obstacles if not any(o is t for t in touching)]
+        others = self.obstacles
         if others and unary_union(others).distance(poly) < gap:
             return False
         return not any(k.intersects(poly) for k in self.keepout)
