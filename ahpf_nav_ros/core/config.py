@@ -116,7 +116,7 @@ class TrainingConfig:
     cutting_plane_rounds: int = 8
     ridge: float = 1e-6
     rollout_max_time: float = 60.0
-    rollout_max_step: float = 0.1
+    rollout_max_step: float = 0.25
     rollout_atol: float = 1e-5
     rollout_rtol: float = 1e-5
     rollout_max_steps: int = 20000

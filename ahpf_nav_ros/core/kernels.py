@@ -56,13 +56,94 @@ def _harmonic_sum(px, py, w_row, anchors, tangents, normals, lengths, kind):
     return sx, sy
 
 
+#: Far-field expansion of a panel's gradient (rollouts only): used beyond
+#: ``FAR_RADIUS`` half-lengths from its centre, where the first omitted term is below
+#: (1 / FAR_RADIUS)^10 / 11 = 8e-11 of the panel's contribution.
+FAR_RADIUS = 8.0
+
+
+def far_field_table(anchors, tangents, lengths, kind):
+    """Per source the far-field coefficients of its gradient, shape (K, 11).
+
+    A uniform line source of half-length ``l`` and direction ``e^{i theta}`` centred at
+    ``c`` has ``d/dz`` of its complex potential ``f'(z) = sum_n l^n e^{i n theta} /
+    ((n + 1) w^(n + 1))`` over even ``n``, ``w = z - c``, and ``grad phi = (Re f',
+    -Im f')``. Columns: ``cx, cy, (FAR_RADIUS l)^2`` (the squared distance beyond which
+    the expansion is used; infinite for point sources, which are exact already), then
+    the real and imaginary parts of the coefficients of ``n = 2, 4, 6, 8``.
+    """
+    table = np.zeros((len(anchors), 11))
+    if kind != PANEL:
+        table[:, 2] = np.inf
+        return table
+    half = 0.5 * lengths
+    table[:, :2] = anchors + tangents * half[:, None]
+    table[:, 2] = (FAR_RADIUS * half) ** 2
+    e = (tangents[:, 0] + 1j * tangents[:, 1]) * half
+    for col, n in zip((3, 5, 7, 9), (2, 4, 6, 8)):
+        coef = e ** n / (n + 1)
+        table[:, col] = coef.real
+        table[:, col + 1] = coef.imag
+    return np.ascontiguousarray(table)
+
+
 @njit(cache=True, nogil=True)
-def _velocity(px, py, gx, gy, w_row, anchors, tangents, normals, lengths, kind, law, gain):
-    """The field at one point for one goal; ``gain = sqrt(alpha / beta)`` (optimal law)."""
+def _harmonic_sum_far(px, py, w_row, anchors, tangents, normals, lengths, kind, far):
+    """:func:`_harmonic_sum` with the far-field expansion for distant panels."""
+    if kind != PANEL:
+        return _harmonic_sum(px, py, w_row, anchors, tangents, normals, lengths, kind)
+    sx = 0.0
+    sy = 0.0
+    for k in range(anchors.shape[0]):
+        w = w_row[k]
+        if w == 0.0:
+            continue
+        cx = px - far[k, 0]
+        cy = py - far[k, 1]
+        if cx * cx + cy * cy > far[k, 2]:
+            inv = 1.0 / complex(cx, cy)
+            inv2 = inv * inv
+            f = inv * (1.0 + inv2 * (complex(far[k, 3], far[k, 4])
+                                     + inv2 * (complex(far[k, 5], far[k, 6])
+                                               + inv2 * (complex(far[k, 7], far[k, 8])
+                                                         + inv2 * complex(far[k, 9],
+                                                                          far[k, 10])))))
+            sx += w * f.real
+            sy -= w * f.imag
+            continue
+        rx = px - anchors[k, 0]
+        ry = py - anchors[k, 1]
+        tx = tangents[k, 0]
+        ty = tangents[k, 1]
+        nx = normals[k, 0]
+        ny = normals[k, 1]
+        x = rx * tx + ry * ty
+        y = rx * nx + ry * ny
+        length = lengths[k]
+        xl = x - length
+        y2 = y * y
+        gx = math.log((x * x + y2) / (xl * xl + y2)) / (2.0 * length)
+        gy = math.atan2(y * length, x * xl + y2) / length
+        sx += w * (gx * tx + gy * nx)
+        sy += w * (gx * ty + gy * ny)
+    return sx, sy
+
+
+@njit(cache=True, nogil=True)
+def _velocity(px, py, gx, gy, w_row, anchors, tangents, normals, lengths, kind, law, gain,
+              far):
+    """The field at one point for one goal; ``gain = sqrt(alpha / beta)`` (optimal law).
+
+    ``far`` is :func:`far_field_table`, or an empty (0, 11) array for the exact sum.
+    """
     dx = px - gx
     dy = py - gy
     r2 = dx * dx + dy * dy
-    sx, sy = _harmonic_sum(px, py, w_row, anchors, tangents, normals, lengths, kind)
+    if far.shape[0] > 0:
+        sx, sy = _harmonic_sum_far(px, py, w_row, anchors, tangents, normals, lengths,
+                                   kind, far)
+    else:
+        sx, sy = _harmonic_sum(px, py, w_row, anchors, tangents, normals, lengths, kind)
     ux = -dx - r2 * sx
     uy = -dy - r2 * sy
     if law == LAW_OPTIMAL:
@@ -104,10 +185,11 @@ def field_kernel(points, goal_index, goals, weights, anchors, tangents, normals,
     gain : float
         ``sqrt(alpha / beta)``, 1/s (only used by ``LAW_OPTIMAL``).
     """
+    exact = np.zeros((0, 11))
     for i in range(points.shape[0]):
         g = goal_index[i]
         ux, uy = _velocity(points[i, 0], points[i, 1], goals[g, 0], goals[g, 1], weights[g],
-                           anchors, tangents, normals, lengths, kind, law, gain)
+                           anchors, tangents, normals, lengths, kind, law, gain, exact)
         out[i, 0] = ux
         out[i, 1] = uy
 
@@ -190,7 +272,7 @@ TIMED_OUT = 2
 
 @njit(cache=True, nogil=True, parallel=True)
 def rollout_kernel(starts, goal_of, goals, weights, anchors, tangents, normals, lengths,
-                   kind, law, alpha, beta, edges, check_inside, tolerance, max_time,
+                   kind, far, law, alpha, beta, edges, check_inside, tolerance, max_time,
                    max_step, atol, rtol, max_steps, rec_spacing, rec_pos, rec_spent,
                    rec_count, cost, status, final, clock, steps):
     """Integrate many closed-loop trajectories with adaptive Dormand-Prince 5(4) steps.
@@ -207,6 +289,9 @@ def rollout_kernel(starts, goal_of, goals, weights, anchors, tangents, normals, 
         Row of ``goals`` / ``weights`` of each trajectory.
     goals, weights, anchors, tangents, normals, lengths, kind, law
         As in :func:`field_kernel`.
+    far : ndarray, shape (K, 11) or (0, 11)
+        :func:`far_field_table` (distant panels by their expansion, ~5x fewer
+        transcendental evaluations on a 5 m map), or empty for the exact sum.
     alpha, beta : float
         Cost weights.
     edges : ndarray, shape (E, 4)
@@ -269,7 +354,7 @@ def rollout_kernel(starts, goal_of, goals, weights, anchors, tangents, normals, 
         elif check_inside and not _inside(x, y, edges):
             state = LEFT_WORKSPACE
         k1x, k1y = _velocity(x, y, gx, gy, w_row, anchors, tangents, normals, lengths,
-                             kind, law, gain)
+                             kind, law, gain, far)
         k1c = alpha * r0 * r0 + beta * (k1x * k1x + k1y * k1y)
         speed = math.hypot(k1x, k1y)
         h = 0.1
@@ -286,33 +371,33 @@ def rollout_kernel(starts, goal_of, goals, weights, anchors, tangents, normals, 
             x2 = x + h * _A21 * k1x
             y2 = y + h * _A21 * k1y
             k2x, k2y = _velocity(x2, y2, gx, gy, w_row, anchors, tangents, normals,
-                                 lengths, kind, law, gain)
+                                 lengths, kind, law, gain, far)
             # (the second stage has weight 0 in both solutions: no cost rate needed)
             x3 = x + h * (_A31 * k1x + _A32 * k2x)
             y3 = y + h * (_A31 * k1y + _A32 * k2y)
             k3x, k3y = _velocity(x3, y3, gx, gy, w_row, anchors, tangents, normals,
-                                 lengths, kind, law, gain)
+                                 lengths, kind, law, gain, far)
             k3c = alpha * ((x3 - gx) ** 2 + (y3 - gy) ** 2) + beta * (k3x * k3x + k3y * k3y)
             x4 = x + h * (_A41 * k1x + _A42 * k2x + _A43 * k3x)
             y4 = y + h * (_A41 * k1y + _A42 * k2y + _A43 * k3y)
             k4x, k4y = _velocity(x4, y4, gx, gy, w_row, anchors, tangents, normals,
-                                 lengths, kind, law, gain)
+                                 lengths, kind, law, gain, far)
             k4c = alpha * ((x4 - gx) ** 2 + (y4 - gy) ** 2) + beta * (k4x * k4x + k4y * k4y)
             x5 = x + h * (_A51 * k1x + _A52 * k2x + _A53 * k3x + _A54 * k4x)
             y5 = y + h * (_A51 * k1y + _A52 * k2y + _A53 * k3y + _A54 * k4y)
             k5x, k5y = _velocity(x5, y5, gx, gy, w_row, anchors, tangents, normals,
-                                 lengths, kind, law, gain)
+                                 lengths, kind, law, gain, far)
             k5c = alpha * ((x5 - gx) ** 2 + (y5 - gy) ** 2) + beta * (k5x * k5x + k5y * k5y)
             x6 = x + h * (_A61 * k1x + _A62 * k2x + _A63 * k3x + _A64 * k4x + _A65 * k5x)
             y6 = y + h * (_A61 * k1y + _A62 * k2y + _A63 * k3y + _A64 * k4y + _A65 * k5y)
             k6x, k6y = _velocity(x6, y6, gx, gy, w_row, anchors, tangents, normals,
-                                 lengths, kind, law, gain)
+                                 lengths, kind, law, gain, far)
             k6c = alpha * ((x6 - gx) ** 2 + (y6 - gy) ** 2) + beta * (k6x * k6x + k6y * k6y)
             xn = x + h * (_B1 * k1x + _B3 * k3x + _B4 * k4x + _B5 * k5x + _B6 * k6x)
             yn = y + h * (_B1 * k1y + _B3 * k3y + _B4 * k4y + _B5 * k5y + _B6 * k6y)
             cn = c + h * (_B1 * k1c + _B3 * k3c + _B4 * k4c + _B5 * k5c + _B6 * k6c)
             k7x, k7y = _velocity(xn, yn, gx, gy, w_row, anchors, tangents, normals,
-                                 lengths, kind, law, gain)
+                                 lengths, kind, law, gain, far)
             rn2 = (xn - gx) ** 2 + (yn - gy) ** 2
             k7c = alpha * rn2 + beta * (k7x * k7x + k7y * k7y)
             ex = h * (_E1 * k1x + _E3 * k3x + _E4 * k4x + _E5 * k5x + _E6 * k6x + _E7 * k7x)

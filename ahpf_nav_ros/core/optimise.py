@@ -28,6 +28,7 @@ import time
 import numpy as np
 
 from ahpf_nav_ros.core.optimum import optimal_cost_field
+from ahpf_nav_ros.core.qp import InfeasibleError
 from ahpf_nav_ros.core.rollout import rollout_policy
 from ahpf_nav_ros.core.safety import (BoundarySample, SafetyConstraints, constraint_points,
                                       dense_sample, region_goal_grid, solve_with_cuts)
@@ -345,10 +346,16 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
     stale = 0
     for it in range(1, config.iterations + 1):
         targets, valid = ctx.targets_from_rollouts(res, goals_per)
-        if config.method == 'pgd':
-            W_new = _pgd_steps(ctx, current.W_free, targets, valid)
-        else:
-            W_new = ctx.fit(targets, valid, current.W_free)
+        try:
+            if config.method == 'pgd':
+                W_new = _pgd_steps(ctx, current.W_free, targets, valid)
+            else:
+                W_new = ctx.fit(targets, valid, current.W_free)
+        except InfeasibleError:
+            # the rows grew with the fits' cuts until no field meets them all: the
+            # policies found so far are safe, so stop improving and keep the best
+            log(f'iteration {it}: the improvement step is infeasible; stopping')
+            break
         W, step = ctx.safe_step(current.W_free, W_new, config.damping)
         candidate = initial.with_weights(W)
         cost, res_c, goals_c = ctx.evaluate(candidate)
@@ -356,10 +363,10 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
                         'step': step, 'time_s': time.perf_counter() - t0})
         log(f'iteration {it} ({config.method}, step {step:.2f}): mean cost {cost:.3f}')
         current, res, goals_per = candidate, res_c, goals_c
-        if cost < best_cost * (1 - 1e-3):
-            best, best_cost, stale = candidate, cost, 0
-        else:
-            stale += 1
+        # the best evaluated policy is kept; only gains above 0.1 % count as progress
+        stale = 0 if cost < best_cost * (1 - 1e-3) else stale + 1
+        if cost < best_cost:
+            best, best_cost = candidate, cost
         if stale >= 2:
             break
     info = {'history': history, 'best_mean_cost': best_cost,

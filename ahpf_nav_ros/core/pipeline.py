@@ -19,6 +19,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ahpf_nav_ros.core import costs as cost_tables
 from ahpf_nav_ros.core.basis import build_basis
@@ -44,7 +45,7 @@ def _print(message):
 
 
 def train_waypoint(workspace, wid, config, seed=0, log=_print):
-    """Train one waypoint.
+    """Train one waypoint (BLAS single-threaded, see :func:`_train_waypoint`).
 
     Parameters
     ----------
@@ -62,6 +63,15 @@ def train_waypoint(workspace, wid, config, seed=0, log=_print):
         Timings, QP statistics, optimiser history and the dense safety check of the
         saved (final) policy.
     """
+    # The matrices here are small (K ~ 100-1000) and the parallel work is the compiled
+    # rollouts' threads and the waypoint processes: a multi-threaded BLAS only competes
+    # with them. Measured on 2 cores with another job running: B^T B for 4,600 x 118
+    # took 96-137 ms with OpenBLAS's threads and 4 ms on one.
+    with threadpool_limits(limits=1, user_api='blas'):
+        return _train_waypoint(workspace, wid, config, seed, log)
+
+
+def _train_waypoint(workspace, wid, config, seed, log):
     t0 = time.perf_counter()
     waypoint = workspace.waypoint(wid)
     panels, basis = build_basis(workspace, config)

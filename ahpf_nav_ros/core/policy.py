@@ -19,7 +19,7 @@ error alone broke the dense check.
 import numpy as np
 
 from ahpf_nav_ros.core.basis import HarmonicBasis
-from ahpf_nav_ros.core.kernels import LAW_CODES, anchors_of, field_kernel
+from ahpf_nav_ros.core.kernels import LAW_CODES, anchors_of, far_field_table, field_kernel
 from ahpf_nav_ros.core.workspace import as_points
 
 
@@ -241,6 +241,7 @@ class FatasPolicy:
         self._tangents = np.ascontiguousarray(src.tangents)
         self._normals = np.ascontiguousarray(src.normals)
         self._lengths = np.ascontiguousarray(src.lengths)
+        self._far = None
 
     @classmethod
     def from_free_weights(cls, basis, features, W_free, speed_law='paper', gain=1.0):
@@ -264,6 +265,14 @@ class FatasPolicy:
         """``(anchors, tangents, normals, lengths, kind)`` for the compiled kernels."""
         return (self._anchors, self._tangents, self._normals, self._lengths,
                 self.basis.kind_code)
+
+    @property
+    def far_table(self):
+        """Far-field coefficients of the sources for the rollout kernel, (K, 11)."""
+        if self._far is None:
+            self._far = far_field_table(self._anchors, self._tangents, self._lengths,
+                                        self.basis.kind_code)
+        return self._far
 
     @property
     def W_free(self):

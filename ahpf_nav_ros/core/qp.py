@@ -133,7 +133,7 @@ def solve_ldp(G, h):
     return -r[:-1] / r[-1], int(np.count_nonzero(u))
 
 
-def solve_ldp_daqp(G, h, dual_start=None):
+def solve_ldp_daqp(G, h, dual_start=None, confirm=True):
     """``min ||x||^2  s.t.  G x >= h`` with DAQP, optionally warm-started.
 
     Parameters
@@ -143,6 +143,9 @@ def solve_ldp_daqp(G, h, dual_start=None):
     dual_start : ndarray, shape (R,), optional
         Multipliers of a related solve (same rows, or its first rows; missing ones are
         taken as inactive). Only their signs matter: they pick the starting active set.
+    confirm : bool
+        When DAQP finds the rows infeasible, have NNLS confirm it and give the
+        certificate (costly on large maps); otherwise raise at once, without one.
 
     Returns
     -------
@@ -165,18 +168,27 @@ def solve_ldp_daqp(G, h, dual_start=None):
         k = min(len(h), len(dual_start))
         start[:k] = dual_start[:k]
         kwargs['dual_start'] = start
-    x, _, flag, info = daqp.solve(np.eye(n), np.zeros(n), G, np.full(len(h), 1e30), h,
-                                  np.zeros(len(h), dtype=np.int32), **kwargs)
-    if flag == DAQP_OPTIMAL:
-        return np.asarray(x, dtype=float), np.asarray(info['lam'], dtype=float), \
-            int(info['iterations'])
-    # Infeasible, cycling or out of iterations: the exact method decides, and gives the
+    iterations = 0
+    while True:
+        x, _, flag, info = daqp.solve(np.eye(n), np.zeros(n), G, np.full(len(h), 1e30), h,
+                                      np.zeros(len(h), dtype=np.int32), **kwargs)
+        iterations += int(info['iterations'])
+        if flag == DAQP_OPTIMAL:
+            return np.asarray(x, dtype=float), np.asarray(info['lam'], dtype=float), \
+                iterations
+        if 'dual_start' not in kwargs:
+            break
+        # a warm start DAQP could not continue from: start again from scratch
+        del kwargs['dual_start']
+    if flag == DAQP_INFEASIBLE and not confirm:
+        raise InfeasibleError('the safety constraints are infeasible')
+    # Cycling, out of iterations, or infeasible: the exact method decides, and gives the
     # certificate when there is no solution.
     x, _ = solve_ldp(G, h)
-    return x, np.zeros(len(h)), int(info['iterations'])
+    return x, np.zeros(len(h)), iterations
 
 
-def solve_lsi(B, c, ridge, G, h, solver='nnls', dual_start=None):
+def solve_lsi(B, c, ridge, G, h, solver='nnls', dual_start=None, confirm=True):
     """Constrained least squares ``min ||B x - c||^2 + ridge ||x||^2  s.t.  G x >= h``.
 
     Reduced to a least-distance programme (Lawson and Hanson): with
@@ -195,6 +207,8 @@ def solve_lsi(B, c, ridge, G, h, solver='nnls', dual_start=None):
         ``'nnls'`` or ``'daqp'`` for the least-distance programme.
     dual_start : ndarray, shape (R,), optional
         DAQP warm start (the rows keep their meaning under the change of variables).
+    confirm : bool
+        See :func:`solve_ldp_daqp`.
 
     Returns
     -------
@@ -206,27 +220,32 @@ def solve_lsi(B, c, ridge, G, h, solver='nnls', dual_start=None):
     R = linalg.cholesky(H, lower=False)
     d = linalg.solve_triangular(R, B.T @ c, trans='T')
     G_z = linalg.solve_triangular(R, G.T, trans='T').T
+    # unit rows again after the change of variables (same feasible set, better
+    # conditioned active-set steps)
+    scale = np.maximum(np.linalg.norm(G_z, axis=1), 1e-300)
+    G_z /= scale[:, None]
+    h = h / scale
     if solver == 'daqp':
-        z, duals, _ = solve_ldp_daqp(G_z, h - G_z @ d, dual_start)
+        z, duals, _ = solve_ldp_daqp(G_z, h - G_z @ d, dual_start, confirm)
         return linalg.solve_triangular(R, z + d), duals
     z, active = solve_ldp(G_z, h - G_z @ d)
     return linalg.solve_triangular(R, z + d), active
 
 
-def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None):
+def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, confirm=True):
     """One goal's QP exactly; returns ``(QpResult, duals or None)``."""
     t0 = time.perf_counter()
     duals = None
     if min_norm or blk.B is None:
         if solver == 'daqp':
-            y, duals, _ = solve_ldp_daqp(blk.A, blk.b, dual_start)
+            y, duals, _ = solve_ldp_daqp(blk.A, blk.b, dual_start, confirm)
             active = int(np.count_nonzero(duals))
         else:
             y, active = solve_ldp(blk.A, blk.b)
     else:
         w = np.sqrt(blk.weight)
         y, active = solve_lsi(w * blk.B, w * blk.c, max(ridge, 1e-12), blk.A, blk.b,
-                              solver=solver, dual_start=dual_start)
+                              solver=solver, dual_start=dual_start, confirm=confirm)
         if solver == 'daqp':
             duals, active = active, int(np.count_nonzero(active))
     elapsed = time.perf_counter() - t0
@@ -236,7 +255,7 @@ def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None):
 
 
 def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
-                   solver='daqp', duals=None, **kwargs):
+                   solver='daqp', duals=None, confirm=True, **kwargs):
     """Solve the policy QP goal by goal, then ``W = pinv(S) Y``.
 
     With no more goals than features (``M <= F``) and ``S`` of full row rank, every
@@ -260,6 +279,8 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
     duals : list of ndarray, optional
         ``'daqp'``: per goal, multipliers of an earlier solve (None entries: start from
         the previous goal's, which usually shares most of the active set).
+    confirm : bool
+        ``'daqp'``: have NNLS confirm an infeasibility (and certify it).
     **kwargs
         Passed to :func:`solve_policy_qp`.
 
@@ -285,7 +306,7 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
             if start is None and new_duals:
                 start = new_duals[-1]
             try:
-                res, dual = _solve_block_exact(blk, ridge, min_norm, solver, start)
+                res, dual = _solve_block_exact(blk, ridge, min_norm, solver, start, confirm)
             except InfeasibleError as exc:
                 exc.goal = j
                 raise

@@ -246,7 +246,8 @@ def rollout_policy(policy, workspace, starts, goals, config, record=False,
     steps = np.zeros(m, dtype=np.int64)
     args = policy.kernel_args()
     kernels.rollout_kernel(
-        starts, goal_of, uniq, weights, *args, policy.law_code, workspace.alpha,
+        starts, goal_of, uniq, weights, *args, policy.far_table, policy.law_code,
+        workspace.alpha,
         workspace.beta, workspace.edges, True, config.rollout_tolerance,
         config.rollout_max_time, config.rollout_max_step, config.rollout_atol,
         config.rollout_rtol, config.rollout_max_steps, spacing, rec_pos, rec_spent,

@@ -294,7 +294,7 @@ class SafetyConstraints:
 
 
 def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=None,
-               solver='daqp', margins=None):
+               solver='daqp', margins=None, confirm=True):
     """Solve a policy QP whose fields are safe at every (goal, constraint point) pair.
 
     Per goal when there are no more goals than goal features (the usual case: the
@@ -317,6 +317,8 @@ def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=Non
         always uses OSQP.
     margins : ndarray, shape (M,), optional
         Required inward speed per goal (default ``constraints.margins``), m/s.
+    confirm : bool
+        Have an infeasibility confirmed and certified by NNLS (see :mod:`.qp`).
 
     Returns
     -------
@@ -336,12 +338,12 @@ def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=Non
         kwargs = {'eps': 1e-4, 'max_iter': 200000} if solver == 'osqp' else {}
         return solve_per_goal(blocks, s_goals, ridge=ridge, min_norm=fit is None,
                               warm_start=warm_start, solver=solver,
-                              duals=constraints.duals, **kwargs)
+                              duals=constraints.duals, confirm=confirm, **kwargs)
     return solve_policy_qp(blocks, ridge=ridge, min_norm=fit is None, warm_start=warm_start)
 
 
 def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=None,
-                    warm_start=None, log=None, max_rounds=None):
+                    warm_start=None, log=None, max_rounds=None, confirm=False):
     """Solve a policy QP, then add cutting planes until the dense check passes.
 
     The dense check (a finer goal grid, a boundary sample ``dense_factor`` times
@@ -367,6 +369,9 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
     log : callable, optional
     max_rounds : int, optional
         Cutting-plane rounds (default ``config.cutting_plane_rounds``).
+    confirm : bool
+        Have an infeasibility of the first round confirmed and certified by NNLS (the
+        later rounds' raised margins are only ever reset).
 
     Returns
     -------
@@ -393,7 +398,7 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
         try:
             result = solve_safe(features, goals, constraints, fit=fit, ridge=config.ridge,
                                 warm_start=W if W is not None else warm_start,
-                                solver=config.qp_solver)
+                                solver=config.qp_solver, confirm=confirm and W is None)
         except InfeasibleError:
             if W is None or np.allclose(constraints.margins, config.safety_margin):
                 if W is None:
@@ -482,7 +487,8 @@ def initial_policy(basis, panels, waypoint, config, log=None, dense=None, speed_
     points, normals = constraint_points(panels, config)
     constraints = SafetyConstraints(BoundarySample.on(basis, points, normals),
                                     np.full(len(features.centers), config.safety_margin))
-    W, rounds = solve_with_cuts(template, waypoint, config, constraints, dense, log=log)
+    W, rounds = solve_with_cuts(template, waypoint, config, constraints, dense, log=log,
+                                confirm=True)
     policy = template.with_weights(W)
     report = dense_check(policy, panels, waypoint, config, sample=dense)
     info = {'qp_rounds': rounds, 'time_s': time.perf_counter() - t0,
