@@ -51,9 +51,9 @@ def test_compiled_rollout_matches_the_fine_numpy_reference(paper_workspace, pape
         assert togo[0] == pytest.approx(fast.cost[m], rel=1e-12)
         assert np.all(np.diff(togo) <= 1e-12)
         assert np.linalg.norm(path[-1] - goals[m]) < paper_config.rollout_tolerance
-        # spacing along the path at most half the grid spacing
+        # spacing along the path about the configured one (Hermite points on the path)
         gaps = np.linalg.norm(np.diff(path, axis=0), axis=1)
-        assert gaps.max() <= 0.5 * paper_config.grid_spacing + 1e-12
+        assert gaps.max() <= 1.05 * paper_config.record_spacing
 
 
 def test_compiled_rollout_reports_leaving_and_timing_out(paper_workspace, paper_config,

@@ -61,6 +61,11 @@ class TrainingConfig:
         Local error tolerance of a rollout step on the accumulated cost (relative).
     rollout_max_steps : int
         Steps after which a rollout counts as timed out.
+    record_spacing : float
+        Spacing of the cost-to-go samples recorded along policy-evaluation rollouts, m
+        (interpolated within the adaptive steps).
+    record_dt : float
+        ... and their largest spacing in time, s.
     rollout_tolerance : float
         Distance to the goal at which a rollout stops and the exact tail is added, m.
     speed_law : str
@@ -120,6 +125,8 @@ class TrainingConfig:
     rollout_atol: float = 1e-5
     rollout_rtol: float = 1e-5
     rollout_max_steps: int = 20000
+    record_spacing: float = 0.02
+    record_dt: float = 0.05
     rollout_tolerance: float = 1e-3
     speed_law: str = 'paper'
     method: str = 'qp'
@@ -185,6 +192,7 @@ class TrainingConfig:
                 raise WorkspaceError(f'{key}.{name}', f'must be one of {allowed}')
         positive = ('panel_length', 'panel_offset', 'safety_margin', 'rollout_max_time',
                     'rollout_max_step', 'rollout_atol', 'rollout_rtol', 'rollout_tolerance',
+                    'record_spacing', 'record_dt',
                     'speed_cap',
                     'grid_spacing', 'vstar_resolution', 'pgd_eps')
         for name in positive:

@@ -273,7 +273,7 @@ TIMED_OUT = 2
 @njit(cache=True, nogil=True, parallel=True)
 def rollout_kernel(starts, goal_of, goals, weights, anchors, tangents, normals, lengths,
                    kind, far, law, alpha, beta, edges, check_inside, tolerance, max_time,
-                   max_step, atol, rtol, max_steps, rec_spacing, rec_pos, rec_spent,
+                   max_step, atol, rtol, max_steps, rec_spacing, rec_dt, rec_pos, rec_spent,
                    rec_count, cost, status, final, clock, steps):
     """Integrate many closed-loop trajectories with adaptive Dormand-Prince 5(4) steps.
 
@@ -310,8 +310,11 @@ def rollout_kernel(starts, goal_of, goals, weights, anchors, tangents, normals, 
     max_steps : int
         Accepted steps after which a trajectory counts as timed out.
     rec_spacing : float
-        Recorded points are spaced at most this far apart along the path (linear
+        Recorded points are spaced about this far apart along the path (cubic Hermite
         interpolation within a step), metres; 0 records nothing.
+    rec_dt : float
+        ... and at most this far apart in time, s (so the slow approach to the goal is
+        sampled as densely as the rest).
     rec_pos : ndarray, shape (M, C, 2)
         Recorded positions (written); ``C`` caps the record per trajectory.
     rec_spent : ndarray, shape (M, C)
@@ -416,16 +419,21 @@ def rollout_kernel(starts, goal_of, goals, weights, anchors, tangents, normals, 
             # accepted
             if rec_spacing > 0.0:
                 seg = math.hypot(xn - x, yn - y)
-                pieces = int(math.ceil(seg / rec_spacing))
-                if pieces < 1:
-                    pieces = 1
+                pieces = max(1, int(math.ceil(seg / rec_spacing)),
+                             int(math.ceil(h / rec_dt)))
                 for q in range(1, pieces + 1):
                     if n_rec >= capacity:
                         break
+                    # cubic Hermite between the step's ends (values and rates known):
+                    # a chord would cut 1-2 cm off a curved 0.25 m step
                     f = q / pieces
-                    rec_pos[m, n_rec, 0] = x + f * (xn - x)
-                    rec_pos[m, n_rec, 1] = y + f * (yn - y)
-                    rec_spent[m, n_rec] = c + f * (cn - c)
+                    h00 = (1.0 + 2.0 * f) * (1.0 - f) ** 2
+                    h10 = f * (1.0 - f) ** 2
+                    h01 = f * f * (3.0 - 2.0 * f)
+                    h11 = f * f * (f - 1.0)
+                    rec_pos[m, n_rec, 0] = h00 * x + h10 * h * k1x + h01 * xn + h11 * h * k7x
+                    rec_pos[m, n_rec, 1] = h00 * y + h10 * h * k1y + h01 * yn + h11 * h * k7y
+                    rec_spent[m, n_rec] = h00 * c + h10 * h * k1c + h01 * cn + h11 * h * k7c
                     n_rec += 1
             x = xn
             y = yn

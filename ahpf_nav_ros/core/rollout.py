@@ -211,8 +211,8 @@ def rollout_policy(policy, workspace, starts, goals, config, record=False,
     record : bool
         Keep the visited positions and the cost-to-go there.
     record_spacing : float, optional
-        Largest spacing of recorded points along a path, metres (default: half of
-        ``config.grid_spacing``).
+        Spacing of recorded points along a path, metres (default
+        ``config.record_spacing``).
 
     Returns
     -------
@@ -232,10 +232,12 @@ def rollout_policy(policy, workspace, starts, goals, config, record=False,
     spacing = 0.0
     capacity = 0
     if record:
-        spacing = 0.5 * config.grid_spacing if record_spacing is None else record_spacing
+        spacing = config.record_spacing if record_spacing is None else record_spacing
         x0, y0, x1, y1 = workspace.bounds
-        # room for a path three times the workspace diagonal; beyond it, not recorded
-        capacity = int(3 * np.hypot(x1 - x0, y1 - y0) / spacing) + 256
+        # room for a path three times the workspace diagonal and 30 s of approach;
+        # beyond it, nothing more is recorded
+        capacity = int(3 * np.hypot(x1 - x0, y1 - y0) / spacing
+                       + 30.0 / config.record_dt) + 256
     rec_pos = np.zeros((m, capacity, 2))
     rec_spent = np.zeros((m, capacity))
     rec_count = np.zeros(m, dtype=np.int64)
@@ -250,7 +252,8 @@ def rollout_policy(policy, workspace, starts, goals, config, record=False,
         workspace.alpha,
         workspace.beta, workspace.edges, True, config.rollout_tolerance,
         config.rollout_max_time, config.rollout_max_step, config.rollout_atol,
-        config.rollout_rtol, config.rollout_max_steps, spacing, rec_pos, rec_spent,
+        config.rollout_rtol, config.rollout_max_steps, spacing, config.record_dt, rec_pos,
+        rec_spent,
         rec_count, cost, status, final, clock, steps)
     cost[status != CONVERGED] = np.nan
     paths = togo = None
