@@ -53,7 +53,7 @@ def test_compiled_rollout_matches_the_fine_numpy_reference(paper_workspace, pape
         assert np.linalg.norm(path[-1] - goals[m]) < paper_config.rollout_tolerance
         # spacing along the path about the configured one (Hermite points on the path)
         gaps = np.linalg.norm(np.diff(path, axis=0), axis=1)
-        assert gaps.max() <= 1.05 * paper_config.record_spacing
+        assert gaps.max() <= 1.25 * paper_config.record_spacing   # equal steps in time
 
 
 def test_compiled_rollout_reports_leaving_and_timing_out(paper_workspace, paper_config,
