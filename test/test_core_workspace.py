@@ -162,12 +162,13 @@ def test_waypoint_region_outside_the_inflated_free_space(tmp_path):
     assert load(tmp_path, data).waypoint(2).center.tolist() == [1.0, 2.05]
     data['robot_radius'] = 0.15
     rejected(tmp_path, data, r'^waypoints\[1\]: region of waypoint 2 is not fully inside the '
-             r'free space \(after inflation by robot_radius=0\.15\)')
+             r'free space \(after inflation by 0\.15 m: robot_radius=0\.15, corner_radius=0\.05, '
+             r'inflation=round\)')
     # and near the outer boundary
-    data = with_waypoint(0, center=[4.75, 1.0])
+    data = with_waypoint(0, center=[4.7, 1.0])
     load(tmp_path, data)
     data['robot_radius'] = 0.1
-    rejected(tmp_path, data, r'^waypoints\[0\]: .*robot_radius=0\.1\)')
+    rejected(tmp_path, data, r'^waypoints\[0\]: .*robot_radius=0\.1,')
 
 
 def test_overlapping_regions(tmp_path):
@@ -185,6 +186,7 @@ def test_duplicate_ids(tmp_path):
 def test_disconnected_waypoints(tmp_path):
     data = paper_dict()
     data['obstacles'][0] = [[0.0, 2.35], [5.0, 2.35], [5.0, 2.65], [0.0, 2.65]]
+    data.update(inflation='mitre', corner_radius=0.0)
     rejected(tmp_path, data, '^waypoints: the waypoints lie in different connected parts '
              'of the free space; no path joins them')
     # the same wall with only the waypoints below it is fine, the upper part is dropped
@@ -216,7 +218,7 @@ def test_unknown_top_level_key(tmp_path):
     data = paper_dict()
     data['boundry'] = data['boundary']
     err = rejected(tmp_path, data, r'^boundry: unknown key \(known: name, robot_radius, '
-                   r'inflation, boundary, obstacles, map')
+                   r'inflation, corner_radius, boundary, obstacles, map')
     assert err.key == 'boundry'
 
 
@@ -310,8 +312,8 @@ def test_damping_above_one_is_rejected(tmp_path):
 
 # ---------------------------------------------------------------- positive cases
 
-def test_obstacle_touching_the_boundary_merges_into_the_outer_ring():
-    ws = Workspace.from_yaml(PAPER_YAML)
+def test_obstacle_touching_the_boundary_merges_into_the_outer_ring(tmp_path):
+    ws = load(tmp_path, edited(inflation='mitre', corner_radius=0.0))
     free = ws.free_space
     assert isinstance(free, Polygon) and free.is_valid
     # the wall touches the left edge: it becomes part of the exterior, only the block
@@ -328,8 +330,8 @@ def test_obstacle_touching_the_boundary_merges_into_the_outer_ring():
 
 @pytest.mark.parametrize('radius', [0.05, 0.1, 0.2])
 def test_inflation_by_robot_radius(tmp_path, radius):
-    ws = load(tmp_path, edited(robot_radius=radius))
-    raw = Workspace.from_yaml(PAPER_YAML)
+    ws = load(tmp_path, edited(robot_radius=radius, inflation='mitre'))
+    raw = load(tmp_path, edited(inflation='mitre', corner_radius=0.0))
     free = ws.free_space
     r = radius
     # the outer square shrinks by r, the wall and the block grow by r (mitred: square
@@ -394,19 +396,23 @@ def test_round_inflation_is_conservative_close_and_has_no_sharp_corners(tmp_path
     for hole in free.interiors:
         assert np.max(turning_angles(hole)) <= np.pi / (2 * ROUND_SEGMENTS) + 1e-9
     # the mitred default has sharp 90-degree corners there
-    mitred = load(tmp_path, edited(robot_radius=r))
+    mitred = load(tmp_path, edited(robot_radius=r, inflation='mitre'))
     assert max(np.max(turning_angles(h)) for h in mitred.free_space.interiors) == \
         pytest.approx(np.pi / 2)
 
 
-def test_inflation_is_recorded_only_when_not_the_default(tmp_path):
-    mitred = load(tmp_path, edited(robot_radius=0.1))
-    assert 'inflation' not in mitred.to_dict()
-    explicit = load(tmp_path, edited(robot_radius=0.1, inflation='mitre'))
-    assert explicit.content_hash() == mitred.content_hash()
-    rounded = load(tmp_path, edited(robot_radius=0.1, inflation='round'))
+def test_inflation_and_corner_radius_are_recorded_and_hashed(tmp_path):
+    rounded = load(tmp_path, edited(robot_radius=0.1))
     assert rounded.to_dict()['inflation'] == 'round'
+    assert rounded.to_dict()['corner_radius'] == 0.05
+    explicit = load(tmp_path, edited(robot_radius=0.1, inflation='round', corner_radius=0.05))
+    assert explicit.content_hash() == rounded.content_hash()
+    mitred = load(tmp_path, edited(robot_radius=0.1, inflation='mitre'))
+    assert mitred.to_dict()['inflation'] == 'mitre'
     assert rounded.content_hash() != mitred.content_hash()
+    wider = load(tmp_path, edited(robot_radius=0.1, corner_radius=0.2))
+    assert wider.content_hash() != rounded.content_hash()
+    assert wider.free_space.area < rounded.free_space.area
     again = Workspace.from_dict(rounded.to_dict())
     assert again.free_space.equals(rounded.free_space)
     rejected(tmp_path, edited(inflation='chamfer'), r"^inflation: must be one of \('mitre', "
@@ -455,3 +461,19 @@ def test_waypoint_lookup():
 ])
 def test_falsy_values_of_the_wrong_type_are_refused(tmp_path, key, value, message):
     rejected(tmp_path, edited(**{key: value}), message)
+
+
+def test_default_rounds_corners_even_for_a_point_robot(tmp_path):
+    ws = load(tmp_path, edited(robot_radius=0.0))
+    assert (ws.inflation, ws.corner_radius) == ('round', 0.05)
+    raw_blocked = shapely.union_all([ws.boundary.exterior] + ws.obstacles)
+    free = ws.free_space
+    ring_pts = shapely.points(np.concatenate(
+        [np.asarray(free.exterior.coords)] + [np.asarray(i.coords) for i in free.interiors]))
+    assert np.min(shapely.distance(raw_blocked, ring_pts)) >= 0.05 - 1e-9
+    for hole in free.interiors:
+        assert np.max(turning_angles(hole)) < np.pi / 4
+    # corner_radius: 0 with round inflation leaves a point robot's free space unchanged
+    sharp = load(tmp_path, edited(robot_radius=0.0, corner_radius=0.0))
+    assert sharp.free_space.area > free.area
+    rejected(tmp_path, edited(corner_radius=-0.1), r'^corner_radius: must be non-negative')

@@ -14,18 +14,25 @@ or with ``map: FILE.yaml`` (a Nav2 ``map_server`` map) instead of ``boundary`` a
 ``obstacles``. Every malformed file raises :class:`WorkspaceError` naming the key.
 
 The disk robot is handled by inflation: the outer boundary is shrunk and every obstacle
-grown by ``robot_radius`` with mitred joins. A mitred offset contains the round
-(Minkowski) one, so the inflated free space is conservative, and it keeps polygon
-corners as single vertices, which keeps the boundary panels few and regular.
+grown by ``robot_radius``, with round corners by default (``inflation: round``): each
+corner becomes ``ROUND_SEGMENTS`` edges a quarter circle, offset by
+``radius / cos(pi / (4 ROUND_SEGMENTS))`` so that the polygon circumscribes the true
+arcs (conservative, by 4 mm at 0.22 m). ``inflation: mitre`` keeps sharp corners (a
+mitred offset contains the Minkowski one, so it is conservative too).
 
-``inflation: round`` rounds the corners instead (``ROUND_SEGMENTS`` edges a quarter
-circle, offset by ``robot_radius / cos(pi / (4 ROUND_SEGMENTS))`` so that the polygon
-circumscribes the true arcs: still conservative, by 4 mm at 0.22 m). A sharp corner of
-the free space asks the field to point into the 90-degree cone between both faces'
-normals at a point where trajectories must turn around the corner; on the warehouse map
-that made the safety rows infeasible for goals in the aisles (the best worst inward
-speed a linear programme could reach was 1e-5 m/s), and with rounded corners it is
-0.11-0.17 m/s for the goals of waypoints 3, 4 and 5.
+Why round: a sharp convex corner of an obstacle is where trajectories turn around it,
+and there the field must point into the cone between both faces' normals; a harmonic
+flow turning round a sharp corner is singular there, which sources placed outside the
+free space cannot follow. On the warehouse map the safety rows were infeasible for goals
+in the aisles (a linear programme's best worst inward speed was 1e-5 m/s) and with
+rounded corners they are feasible at 0.11-0.17 m/s; on the office map of the suite
+(0.2 m partition walls, robot_radius 0) the best was -0.035 m/s with sharp corners and
++0.008 m/s with corners rounded to 0.05 m.
+
+Rounding needs a radius, so with ``inflation: round`` obstacles are grown by
+``max(robot_radius, corner_radius)`` (default ``corner_radius`` 0.05 m): a point robot
+keeps 5 cm from every obstacle. Set ``corner_radius: 0`` (or ``inflation: mitre``) for
+the exact free space of a point robot.
 """
 
 import functools
@@ -46,13 +53,20 @@ from shapely.validation import explain_validity
 from ahpf_nav_ros.core.config import TrainingConfig
 from ahpf_nav_ros.core.errors import WorkspaceError
 
-_TOP_KEYS = ('name', 'robot_radius', 'inflation', 'boundary', 'obstacles', 'map', 'map_options',
+_TOP_KEYS = ('name', 'robot_radius', 'inflation', 'corner_radius', 'boundary', 'obstacles', 'map',
+             'map_options',
              'map_source', 'waypoints', 'cost', 'training')
 _WAYPOINT_KEYS = ('id', 'center', 'size')
 _MITRE_LIMIT = 2.0
 #: Edges per quarter circle of a rounded corner (``inflation: round``).
 ROUND_SEGMENTS = 4
 _INFLATION = ('mitre', 'round')
+#: Defaults of the corner treatment (see the module docstring).
+DEFAULT_INFLATION = 'round'
+DEFAULT_CORNER_RADIUS = 0.05
+#: What a workspace written before these keys existed (policy manifests of schema 1)
+#: meant by their absence.
+LEGACY_CORNERS = {'inflation': 'mitre', 'corner_radius': 0.0}
 
 
 def as_points(points):
@@ -206,7 +220,8 @@ class Workspace:
     """
 
     def __init__(self, name, boundary, obstacles, waypoints, robot_radius=0.0,
-                 alpha=0.5, beta=0.5, training=None, map_source=None, inflation='mitre'):
+                 alpha=0.5, beta=0.5, training=None, map_source=None,
+                 inflation=DEFAULT_INFLATION, corner_radius=DEFAULT_CORNER_RADIUS):
         self.name = str(name)
         self.boundary = orient(boundary, 1.0)
         self.obstacles = [orient(o, 1.0) for o in obstacles]
@@ -215,6 +230,9 @@ class Workspace:
         if inflation not in _INFLATION:
             raise WorkspaceError('inflation', f'must be one of {_INFLATION}, got {inflation!r}')
         self.inflation = inflation
+        self.corner_radius = float(corner_radius)
+        if not (np.isfinite(self.corner_radius) and self.corner_radius >= 0):
+            raise WorkspaceError('corner_radius', 'must be a non-negative number (metres)')
         self.alpha = float(alpha)
         self.beta = float(beta)
         self.training = dict(training or {})
@@ -224,8 +242,19 @@ class Workspace:
         self._prepared = shapely.prepare(self.free_space) or self.free_space
         self._check_waypoints()
 
+    @property
+    def inflation_radius(self):
+        """How far obstacles are grown and the boundary shrunk, metres.
+
+        ``robot_radius``, or ``corner_radius`` when that is larger and the corners are
+        rounded: the only conservative way to round a corner is to grow the obstacle.
+        """
+        if self.inflation == 'round':
+            return max(self.robot_radius, self.corner_radius)
+        return self.robot_radius
+
     def _inflate(self):
-        radius = self.robot_radius
+        radius = self.inflation_radius
         outer = self.boundary
         blocked = unary_union(self.obstacles) if self.obstacles else None
         if radius > 0:
@@ -267,7 +296,9 @@ class Workspace:
             if not self.free_space.contains(wp.region):
                 raise WorkspaceError(
                     f'waypoints[{i}]', f'region of waypoint {wp.id} is not fully inside the '
-                    f'free space (after inflation by robot_radius={self.robot_radius})')
+                    f'free space (after inflation by {self.inflation_radius:g} m: '
+                    f'robot_radius={self.robot_radius:g}, corner_radius='
+                    f'{self.corner_radius:g}, inflation={self.inflation})')
         for i, a in enumerate(self.waypoints):
             for j in range(i + 1, len(self.waypoints)):
                 b = self.waypoints[j]
@@ -301,7 +332,7 @@ class Workspace:
         return cls.from_dict(data, base_dir=os.path.dirname(os.path.abspath(path)))
 
     @classmethod
-    def from_dict(cls, data, base_dir=None):
+    def from_dict(cls, data, base_dir=None, defaults=None):
         """Build a workspace from the parsed YAML mapping (see the module docstring).
 
         Parameters
@@ -310,6 +341,9 @@ class Workspace:
             The parsed file.
         base_dir : str, optional
             Directory that relative ``map:`` paths are resolved against.
+        defaults : dict, optional
+            Other defaults of ``inflation`` / ``corner_radius`` (:data:`LEGACY_CORNERS`
+            for workspaces saved before those keys existed).
 
         Returns
         -------
@@ -324,7 +358,13 @@ class Workspace:
         if not isinstance(name, str) or not name:
             raise WorkspaceError('name', 'must be a non-empty string')
         radius = _number(data.get('robot_radius', 0.0), 'robot_radius', non_negative=True)
-        inflation = _or_default(data.get('inflation'), 'mitre')
+        defaults = defaults or {}
+        inflation = _or_default(data.get('inflation'),
+                                defaults.get('inflation', DEFAULT_INFLATION))
+        corner_radius = _number(_or_default(data.get('corner_radius'),
+                                            defaults.get('corner_radius',
+                                                         DEFAULT_CORNER_RADIUS)),
+                                'corner_radius', non_negative=True)
         cost = _or_default(data.get('cost'), {})
         if not isinstance(cost, dict):
             raise WorkspaceError('cost', 'must be a mapping {alpha, beta}')
@@ -358,7 +398,8 @@ class Workspace:
                     raise WorkspaceError(f'obstacles[{i}]', 'lies entirely outside the boundary')
                 obstacles.append(poly)
         return cls(name, boundary, obstacles, waypoints, robot_radius=radius, alpha=alpha,
-                   beta=beta, training=training, map_source=map_source, inflation=inflation)
+                   beta=beta, training=training, map_source=map_source, inflation=inflation,
+                   corner_radius=corner_radius)
 
     @staticmethod
     def _parse_waypoints(raw):
@@ -492,9 +533,8 @@ class Workspace:
         }
         if self.map_source:
             out['map_source'] = self.map_source
-        if self.inflation != 'mitre':
-            # only when set, so that the content hash of older files stays the same
-            out['inflation'] = self.inflation
+        out['inflation'] = self.inflation
+        out['corner_radius'] = self.corner_radius
         return out
 
     def content_hash(self):
