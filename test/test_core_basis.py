@@ -224,19 +224,32 @@ def test_boundary_panels_split_edges_evenly_with_inward_normals(paper_workspace)
 
 
 def test_sources_sit_outside_the_free_space(paper_workspace, paper_basis):
+    from ahpf_nav_ros.core.basis import SOURCE_CLEARANCE, adaptive_panels
+
     panels, basis = paper_basis
+    config = paper_workspace.training_config
     src = basis.sources
     samples = np.concatenate([src.sample(np.linspace(0, 1, 11))[0], src.midpoints])
     assert not np.any(paper_workspace.contains(samples))
-    # each source copy is its panel pushed out by delta and trimmed at both ends
-    delta = paper_workspace.training_config.panel_offset * 0.25
-    np.testing.assert_allclose(src.midpoints, panels.midpoints - delta * panels.normals,
+    # each source copy is its panel pushed out by its own offset, at most
+    # panel_offset * panel_length, and trimmed at both ends
+    again, offsets = adaptive_panels(paper_workspace.free_space, paper_workspace.rings(),
+                                     config)
+    np.testing.assert_allclose(again.midpoints, panels.midpoints, atol=1e-12)
+    assert np.all(offsets <= config.panel_offset * config.panel_length + 1e-12)
+    assert np.all(panels.lengths <= offsets / config.panel_offset * (1 + 1e-9))
+    np.testing.assert_allclose(src.midpoints, panels.midpoints - offsets[:, None] * panels.normals,
                                atol=1e-12)
-    cut = np.minimum(0.5 * delta, panels.lengths / 4)
+    cut = np.minimum(config.panel_end_trim * offsets, panels.lengths / 4)
     np.testing.assert_allclose(src.lengths, panels.lengths - 2 * cut, atol=1e-12)
-    dist = shapely.distance(paper_workspace.free_space, shapely.points(samples))
-    assert np.all(dist > 0.2 * delta)
-    assert np.max(dist) == pytest.approx(delta, abs=1e-9)
+    # and clear of the free space by at least SOURCE_CLEARANCE of that offset
+    mids = shapely.points(src.midpoints)
+    dist = shapely.distance(paper_workspace.free_space, mids)
+    assert np.all(dist >= SOURCE_CLEARANCE * offsets - 1e-9)
+    # the 0.4 m thick inflated wall holds sources at most 0.25 x 0.4 m deep; elsewhere
+    # the full offset is used
+    assert np.min(offsets) < config.panel_offset * config.panel_length
+    assert np.max(offsets) == pytest.approx(config.panel_offset * config.panel_length)
 
 
 # ---------------------------------------------------------------- compiled field kernel

@@ -140,17 +140,19 @@ class HarmonicBasis:
         ----------
         panels : Panels
             Boundary panels, free space on their left.
-        offset : float
-            Outward offset ``delta``, metres.
-        trim : float
+        offset : float or ndarray, shape (K,)
+            Outward offset ``delta`` (per panel), metres.
+        trim : float or ndarray, shape (K,)
             Shortening at each end, metres (capped at a quarter of the panel).
         kind : str
             ``'panel'`` or ``'point'``.
         """
         if kind not in KIND_CODES:
             raise ValueError(f"kind must be 'panel' or 'point', got {kind!r}")
+        offset = np.broadcast_to(np.asarray(offset, dtype=float), panels.lengths.shape)
         cut = np.minimum(trim, panels.lengths / 4)
-        starts = panels.starts + panels.tangents * cut[:, None] - offset * panels.normals
+        starts = (panels.starts + panels.tangents * cut[:, None]
+                  - offset[:, None] * panels.normals)
         sources = Panels(starts, panels.tangents.copy(), panels.normals.copy(),
                          panels.lengths - 2 * cut)
         return cls(kind, sources)
@@ -231,13 +233,150 @@ class HarmonicBasis:
         return gx[..., None] * s.tangents[None] + gy[..., None] * s.normals[None]
 
 
-def build_basis(workspace, config):
+def split_panels(panels, which):
+    """Each selected panel replaced by its two halves (order kept).
+
+    Parameters
+    ----------
+    panels : Panels
+    which : ndarray of bool, shape (K,)
+
+    Returns
+    -------
+    Panels
+    index : ndarray of int
+        For each new panel, the old panel it came from.
+    """
+    index = np.repeat(np.arange(len(panels)), np.where(which, 2, 1))
+    second = np.zeros(len(index), dtype=bool)
+    second[1:] = (index[1:] == index[:-1])
+    lengths = panels.lengths[index] / np.where(which[index], 2.0, 1.0)
+    starts = panels.starts[index] + np.where(second, lengths, 0.0)[:, None] * \
+        panels.tangents[index]
+    return Panels(starts, panels.tangents[index], panels.normals[index], lengths), index
+
+
+def source_clearance(free_space, panels, offset, trim):
+    """Distance from each panel's source copy to the free space, metres, shape (K,).
+
+    A source closer to the free space than to its own panel (a wall thinner than the
+    offset, a source pushed through a narrow obstacle) makes the field steep where it
+    is not constrained.
+    """
+    import shapely
+
+    basis = HarmonicBasis.from_panels(panels, offset, trim)
+    src = basis.sources
+    segments = shapely.linestrings(np.stack([src.starts, src.ends], axis=1))
+    return shapely.distance(free_space, segments)
+
+
+def obstacle_thickness(free_space, panels, reach):
+    """How far each panel's obstacle extends behind it, metres, shape (K,).
+
+    The distance from the panel's midpoint along its outward normal (into the obstacle)
+    to where the free space begins again: the thickness of a wall, the width of a
+    pillar; ``inf`` when nothing is within ``reach``.
+    """
+    import shapely
+
+    mid = panels.midpoints
+    start = mid - 1e-6 * panels.normals
+    end = mid - reach * panels.normals
+    rays = shapely.linestrings(np.stack([start, end], axis=1))
+    hits = shapely.intersection(rays, free_space)
+    out = np.full(len(panels), np.inf)
+    found = ~shapely.is_empty(hits)
+    out[found] = shapely.distance(shapely.points(mid[found]), hits[found])
+    return out
+
+
+def adaptive_panels(free_space, rings, config, refine=()):
+    """Panels and per-panel source offsets that respect the local feature size.
+
+    Starts from panels of about ``panel_length`` with sources ``panel_offset`` of it
+    behind them. A source may lie no deeper than ``THICKNESS_FRACTION`` of its obstacle's
+    thickness behind the panel (on a thin wall the two faces' sources would otherwise sit
+    close together and act alike, and the weights that tell the faces apart grow large),
+    and no closer to the free space than ``SOURCE_CLEARANCE`` times its own offset (the
+    far side of a rounded corner, a narrow obstacle). Where an offset shrinks, the panel
+    is halved until it is no longer than ``offset / panel_offset``.
+
+    Parameters
+    ----------
+    free_space : shapely.geometry.Polygon
+    rings : list of ndarray
+        The free space's boundary rings (:meth:`Workspace.rings`).
+    config : TrainingConfig
+    refine : sequence of (points, radius)
+        Each pair halves panel length and offset within ``radius`` metres of any of
+        ``points`` (shape (P, 2)); pairs compound. Used where a waypoint's safety check
+        failed with the coarser basis.
+
+    Returns
+    -------
+    panels : Panels
+    offsets : ndarray, shape (K,)
+        Metres.
+    """
+    h = config.panel_length
+    panels = boundary_panels(rings, h)
+    level = np.zeros(len(panels), dtype=int)
+    for points, radius in refine:
+        points = np.asarray(points, dtype=float).reshape(-1, 2)
+        if len(points):
+            near = np.min(np.linalg.norm(panels.midpoints[:, None] - points[None], axis=2),
+                          axis=1) <= radius
+            level += near
+    while True:
+        split = panels.lengths > h * 0.5 ** level * (1 + 1e-9)
+        if not split.any():
+            break
+        panels, index = split_panels(panels, split)
+        level = level[index]
+    base = config.panel_offset * h * 0.5 ** level
+    floor = 1e-3
+    offsets = None
+    for _ in range(40):
+        thick = obstacle_thickness(free_space, panels, 4.0 * base.max() / THICKNESS_FRACTION)
+        limit = np.minimum(base, THICKNESS_FRACTION * thick)
+        offsets = limit if offsets is None else np.minimum(offsets, limit)
+        trim = config.panel_end_trim * offsets
+        clear = source_clearance(free_space, panels, offsets, trim)
+        bad = clear < SOURCE_CLEARANCE * offsets - 1e-12
+        offsets = np.where(bad, offsets * 0.7, offsets)
+        if np.any(offsets < floor):
+            raise ValueError('no panel source offset keeps clear of the free space near '
+                             f'{panels.midpoints[np.argmin(offsets)].round(3).tolist()}: '
+                             'a zero-width gap or wall?')
+        split = panels.lengths > offsets / config.panel_offset * (1 + 1e-9)
+        if not bad.any() and not split.any():
+            return panels, offsets
+        if split.any():
+            panels, index = split_panels(panels, split)
+            offsets = offsets[index]
+            base = base[index]
+    raise ValueError('panel source offsets did not settle')
+
+
+#: A source must be at least this fraction of its offset away from the free space.
+SOURCE_CLEARANCE = 0.8
+#: A source may sit at most this fraction of the obstacle's thickness behind its panel.
+THICKNESS_FRACTION = 0.25
+
+
+def build_basis(workspace, config, refine=()):
     """Boundary panels and the harmonic basis of a workspace.
+
+    Sources sit ``panel_offset * panel_length`` behind their panels, or less where the
+    obstacle is thinner (:func:`adaptive_panels`).
 
     Parameters
     ----------
     workspace : Workspace
     config : TrainingConfig
+    refine : sequence of (points, radius)
+        Local refinements (see :func:`adaptive_panels`).
 
     Returns
     -------
@@ -245,9 +384,7 @@ def build_basis(workspace, config):
         Boundary panels of the inflated free space.
     basis : HarmonicBasis
     """
-    h = config.panel_length
-    panels = boundary_panels(workspace.rings(), h)
-    offset = config.panel_offset * h
-    basis = HarmonicBasis.from_panels(panels, offset, config.panel_end_trim * offset,
+    panels, offsets = adaptive_panels(workspace.free_space, workspace.rings(), config, refine)
+    basis = HarmonicBasis.from_panels(panels, offsets, config.panel_end_trim * offsets,
                                       kind=config.basis_kind)
     return panels, basis
