@@ -295,7 +295,7 @@ class _Context:
 
 
 def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=print,
-                    constraints=None, dense=None):
+                    constraints=None, dense=None, progress=None):
     """Optimise one waypoint's policy by policy iteration.
 
     Parameters
@@ -313,6 +313,8 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
         the improvement steps keep them and add their own cuts.
     dense : BoundarySample, optional
         The dense check's sample (computed if not given).
+    progress : callable, optional
+        ``progress(rounds_done, text)`` after the eikonal fit and each round.
 
     Returns
     -------
@@ -340,6 +342,8 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
         history.append({'iteration': 0, 'label': 'eikonal fit', 'mean_cost': cost,
                         'step': step, 'time_s': time.perf_counter() - t0})
         log(f'iteration 0 (eikonal fit, step {step:.2f}): mean cost {cost:.3f}')
+        if progress:
+            progress(1, f'eikonal fit: mean cost {cost:.3f}')
         if cost < best_cost:
             best, best_cost, res, goals_per = candidate, cost, res_c, goals_c
             current = candidate
@@ -362,6 +366,8 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
         history.append({'iteration': it, 'label': config.method, 'mean_cost': cost,
                         'step': step, 'time_s': time.perf_counter() - t0})
         log(f'iteration {it} ({config.method}, step {step:.2f}): mean cost {cost:.3f}')
+        if progress:
+            progress(it + (config.warm_start == 'eikonal'), f'round {it}: mean cost {cost:.3f}')
         current, res, goals_per = candidate, res_c, goals_c
         # the best evaluated policy is kept; only gains above 0.1 % count as progress
         stale = 0 if cost < best_cost * (1 - 1e-3) else stale + 1
@@ -422,7 +428,7 @@ def _projection_rows(ctx):
     """Safety half-spaces in ``vec(W)``: ``(s_j (x) a_i) . vec(W) >= b_i``."""
     normals, offsets = [], []
     for j, g in enumerate(ctx.goals):
-        A, b = ctx.constraints.sample.rows(g, ctx.constraints.margins[j])
+        A, b = ctx.constraints.rows(g, ctx.constraints.margins[j])
         normals.append(np.einsum('f,rk->rfk', ctx.s_goals[j], A).reshape(len(b), -1))
         offsets.append(b)
     return np.concatenate(normals), np.concatenate(offsets)

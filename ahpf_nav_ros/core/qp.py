@@ -176,9 +176,10 @@ def solve_ldp_daqp(G, h, dual_start=None, confirm=True):
         if flag == DAQP_OPTIMAL:
             return np.asarray(x, dtype=float), np.asarray(info['lam'], dtype=float), \
                 iterations
-        if 'dual_start' not in kwargs:
+        if 'dual_start' not in kwargs or (flag == DAQP_INFEASIBLE and not confirm):
             break
-        # a warm start DAQP could not continue from: start again from scratch
+        # a warm start DAQP could not continue from: start again from scratch (an
+        # unconfirmed 'infeasible' is taken as it is: callers then lower a margin)
         del kwargs['dual_start']
     if flag == DAQP_INFEASIBLE and not confirm:
         raise InfeasibleError('the safety constraints are infeasible')
@@ -255,7 +256,7 @@ def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, con
 
 
 def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
-                   solver='daqp', duals=None, confirm=True, **kwargs):
+                   solver='daqp', duals=None, confirm=True, memo=None, keys=None, **kwargs):
     """Solve the policy QP goal by goal, then ``W = pinv(S) Y``.
 
     With no more goals than features (``M <= F``) and ``S`` of full row rank, every
@@ -281,6 +282,12 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
         the previous goal's, which usually shares most of the active set).
     confirm : bool
         ``'daqp'``: have NNLS confirm an infeasibility (and certify it).
+    memo : dict, optional
+        Per goal index ``(key, y, duals)`` of an earlier solve, updated here; a goal
+        whose ``keys[j]`` matches is not solved again (a round that lowered one goal's
+        margin re-solves that goal only).
+    keys : list, optional
+        Per goal, what its QP depends on (with ``memo``).
     **kwargs
         Passed to :func:`solve_policy_qp`.
 
@@ -292,9 +299,12 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
     Raises
     ------
     InfeasibleError
-        If some goal's rows have no solution; ``goal`` names its index.
+        If some goals' rows have no solution; ``goals`` lists their indices (every goal
+        is tried), ``goal`` the first.
     """
     rows = []
+    failed = []
+    first_error = None
     totals = {'solve_time': 0.0, 'setup_time': 0.0, 'iterations': 0, 'n_variables': 0,
               'n_constraints': 0, 'nnz': 0}
     worst = np.inf
@@ -302,15 +312,25 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
     new_duals = []
     for j, blk in enumerate(blocks):
         if solver in ('nnls', 'daqp'):
+            if memo is not None and keys is not None and j in memo and memo[j][0] == keys[j]:
+                _, y, dual = memo[j]
+                rows.append(y)
+                new_duals.append(dual)
+                continue
             start = duals[j] if duals is not None and j < len(duals) else None
             if start is None and new_duals:
                 start = new_duals[-1]
             try:
                 res, dual = _solve_block_exact(blk, ridge, min_norm, solver, start, confirm)
             except InfeasibleError as exc:
-                exc.goal = j
-                raise
+                failed.append(j)
+                first_error = first_error or exc
+                rows.append(None)
+                new_duals.append(start)
+                continue
             new_duals.append(dual)
+            if memo is not None and keys is not None:
+                memo[j] = (keys[j], res.W_free[0], dual)
         else:
             single = GoalBlock(np.ones(1), blk.A, blk.b, blk.B, blk.c, blk.weight)
             y0 = None if warm_start is None else (warm_start.T @ features[j])[None, :]
@@ -321,6 +341,10 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
         worst = min(worst, res.worst_row_margin)
         for key in totals:
             totals[key] += getattr(res, key)
+    if failed:
+        first_error.goal = failed[0]
+        first_error.goals = failed
+        raise first_error
     W_free = np.linalg.pinv(features) @ np.array(rows)
     worst = min(float(np.min(blk.A @ (W_free.T @ s) - blk.b))
                 for blk, s in zip(blocks, features))

@@ -18,7 +18,8 @@ import numpy as np
 
 from ahpf_nav_ros.core.kernels import anchors_of, normal_derivative_kernel
 from ahpf_nav_ros.core.policy import FatasPolicy, goal_features_for, region_grid
-from ahpf_nav_ros.core.qp import GoalBlock, InfeasibleError, solve_per_goal, solve_policy_qp
+from ahpf_nav_ros.core.qp import (GoalBlock, InfeasibleError, solve_ldp, solve_per_goal,
+                                  solve_policy_qp)
 
 
 def constraint_fractions(count, inset=0.02):
@@ -277,20 +278,131 @@ class SafetyConstraints:
     sample : BoundarySample
         Constraint points: the configured ones, then every cutting plane added.
     margins : ndarray, shape (M,)
-        Required inward speed per training goal, m/s.
+        Required inward speed per training goal, m/s (raised by cutting planes).
+    base : ndarray, shape (M,)
+        The margins the raised ones fall back to: ``safety_margin``, or less for a goal
+        where that was infeasible (see :func:`solve_with_cuts`), m/s.
     duals : list of ndarray
         Per training goal, the multipliers of the last solve (DAQP warm start).
+    row_scale : ndarray, shape (R,)
+        The fraction of its goal's margin each point requires: 1 for the configured
+        points, :data:`CUT_SCALE` for cutting planes.
     """
 
     sample: BoundarySample
     margins: np.ndarray
+    base: np.ndarray = None
     duals: list = None
+    row_scale: np.ndarray = None
+    memo: dict = None
+
+    def __post_init__(self):
+        self.memo = {}
+        self.margins = np.array(self.margins, dtype=float)
+        self.base = self.margins.copy() if self.base is None else np.array(self.base, float)
+        if self.row_scale is None:
+            self.row_scale = np.ones(len(self.sample))
+
+    def rows(self, goal, margin):
+        """Unit-norm safety rows ``A y >= b`` of one goal whose margin is ``margin``."""
+        return self.sample.rows(goal, margin * self.row_scale)
+
+    def add_cuts(self, cuts):
+        """Append cutting-plane points (a :class:`BoundarySample`)."""
+        self.sample = self.sample.extend(cuts)
+        self.row_scale = np.concatenate([self.row_scale, np.full(len(cuts), CUT_SCALE)])
 
     def copy(self):
         """An independent copy (solves update the margins and multipliers in place)."""
         duals = None if self.duals is None else [None if d is None else d.copy()
                                                  for d in self.duals]
-        return SafetyConstraints(self.sample, np.array(self.margins, dtype=float), duals)
+        return SafetyConstraints(self.sample, self.margins.copy(), self.base.copy(), duals,
+                                 self.row_scale.copy())
+
+
+#: Cutting-plane points require this fraction of the goal's margin: the dense check
+#: asks for half the base margin, and a cut that asks for more than the check needs can
+#: make the rows infeasible where the check's requirement is not.
+CUT_SCALE = 0.5
+
+
+class UnsafeWaypointError(RuntimeError):
+    """No safe field was found for a waypoint.
+
+    Attributes
+    ----------
+    waypoint : int
+        Waypoint id.
+    goal : ndarray, shape (2,)
+        The goal whose field is unsafe, metres.
+    margin : float
+        ``kind='infeasible'``: the smallest required inward speed tried, m/s;
+        ``kind='dense'``: the dense check's worst inward speed (negative), m/s.
+    conflicts : list of (x, y, weight)
+        Where: the boundary points carrying the infeasibility certificate (the rows that
+        cannot hold together) or the dense check's worst points, heaviest first, metres.
+    kind : str
+        ``'infeasible'`` (the safety rows of a training goal have no common solution)
+        or ``'dense'`` (every round of cutting planes left the dense check failing).
+    goals : ndarray, shape (G, 2)
+        Every training goal found infeasible (``goal`` is the first), metres.
+    """
+
+    def __init__(self, waypoint, goal, margin, conflicts, kind='infeasible', goals=None):
+        self.waypoint = int(waypoint)
+        self.goal = np.asarray(goal, dtype=float)
+        self.goals = (self.goal[None] if goals is None
+                      else np.asarray(goals, dtype=float).reshape(-1, 2))
+        self.margin = float(margin)
+        self.conflicts = list(conflicts)
+        self.kind = kind
+        super().__init__(self.summary())
+
+    def summary(self):
+        """The one-line report: waypoint, goal, where the rows conflict, what helps."""
+        where = ', '.join(f'({x:.2f}, {y:.2f})' for x, y, _ in self.conflicts[:4]) or 'unknown'
+        goal = f'({self.goal[0]:.2f}, {self.goal[1]:.2f})'
+        if len(self.goals) > 1:
+            goal = ('s ' + ', '.join(f'({x:.2f}, {y:.2f})' for x, y in self.goals[:4])
+                    + (f' and {len(self.goals) - 4} more' if len(self.goals) > 4 else ''))
+        if self.kind == 'dense':
+            what = (f'no safe field for goal {goal}: the dense check still finds '
+                    f'n.u = {self.margin:+.4f} m/s at boundary points {where}')
+        else:
+            what = (f'no safe field for goal {goal} even at an inward margin of '
+                    f'{self.margin:.4f} m/s; the safety rows conflict at boundary points '
+                    f'{where}')
+        return (f'waypoint {self.waypoint}: {what}. What helps: a smaller '
+                'training.panel_length or a larger corner_radius (rounder corners) near '
+                'those points, or moving the waypoint region away from them')
+
+    def to_dict(self):
+        """JSON-serialisable form for the manifest."""
+        return {'kind': self.kind, 'goal': self.goal.tolist(), 'goals': self.goals.tolist(),
+                'margin': self.margin,
+                'conflicts': [[float(x), float(y), float(w)] for x, y, w in self.conflicts]}
+
+
+def worst_points(sample, margins, count=8, spacing=0.25):
+    """The sample's points with the lowest inward speeds, ``spacing`` apart, (x, y, m)."""
+    low = margins.min(axis=0)
+    out = []
+    for i in np.argsort(low):
+        if low[i] > 0 or len(out) >= count:
+            break
+        p = sample.points[i]
+        if all(np.hypot(p[0] - x, p[1] - y) >= spacing for x, y, _ in out):
+            out.append((float(p[0]), float(p[1]), float(low[i])))
+    return out
+
+
+def conflict_points(sample, certificate, count=8):
+    """The boundary points an infeasibility certificate weighs most, (x, y, weight)."""
+    if certificate is None:
+        return []
+    order = np.argsort(certificate)[::-1][:count]
+    return [(float(sample.points[i, 0]), float(sample.points[i, 1]), float(certificate[i]))
+            for i in order if certificate[i] > 1e-9]
 
 
 def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=None,
@@ -328,7 +440,7 @@ def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=Non
     s_goals = features(goals)
     blocks = []
     for j, g in enumerate(goals):
-        A, b = constraints.sample.rows(g, margins[j])
+        A, b = constraints.rows(g, margins[j])
         blk = GoalBlock(s_goals[j], A, b)
         if fit is not None:
             blk.B, blk.c, blk.weight = fit[j]
@@ -336,22 +448,34 @@ def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=Non
     if len(goals) <= len(features):
         # OSQP needs 20-40k ADMM iterations on the harder waypoints' blocks.
         kwargs = {'eps': 1e-4, 'max_iter': 200000} if solver == 'osqp' else {}
+        # a goal is solved again only when its rows, margin or fit changed
+        keys = [(float(margins[j]), len(constraints.sample), None if fit is None
+                 else id(fit)) for j in range(len(goals))]
         return solve_per_goal(blocks, s_goals, ridge=ridge, min_norm=fit is None,
                               warm_start=warm_start, solver=solver,
-                              duals=constraints.duals, confirm=confirm, **kwargs)
+                              duals=constraints.duals, confirm=confirm,
+                              memo=constraints.memo, keys=keys, **kwargs)
     return solve_policy_qp(blocks, ridge=ridge, min_norm=fit is None, warm_start=warm_start)
 
 
 def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=None,
-                    warm_start=None, log=None, max_rounds=None, confirm=False):
+                    warm_start=None, log=None, max_rounds=None, confirm=False,
+                    backoff=0):
     """Solve a policy QP, then add cutting planes until the dense check passes.
 
     The dense check (a finer goal grid, a boundary sample ``dense_factor`` times
-    denser) looks for inward speeds below half the margin. Points where it finds them
-    join the constraints, and the margin of a training goal whose neighbouring goals
-    fall short is raised by half the shortfall (the field between training goals is an
-    interpolation); then the QP is solved again, up to ``cutting_plane_rounds`` times.
-    If raised margins make the rows infeasible, the base margin is restored.
+    denser) looks for inward speeds below half a goal's base margin. Points where it
+    finds them join the constraints, and the margin of a training goal whose
+    neighbouring goals fall short is raised by half the shortfall (the field between
+    training goals is an interpolation); then the QP is solved again, up to
+    ``cutting_plane_rounds`` times. If raised margins make the rows infeasible, the
+    base margins are restored.
+
+    With ``backoff > 0`` (the initial policy), a goal whose rows are infeasible in the
+    first round has its base margin halved, up to ``backoff`` times: the margin a map
+    admits depends on how closely the basis can follow the flow around its obstacles
+    (on the suite's maps linear programmes put it anywhere from 0.008 to over 0.1 m/s),
+    and only ``n . u > 0`` is required for safety.
 
     Parameters
     ----------
@@ -360,7 +484,7 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
     waypoint : Waypoint
     config : TrainingConfig
     constraints : SafetyConstraints
-        Updated in place: cuts, raised margins, multipliers.
+        Updated in place: cuts, margins, multipliers.
     dense : BoundarySample
         The dense check's sample.
     fit : list of (B, c, weight), optional
@@ -372,6 +496,8 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
     confirm : bool
         Have an infeasibility of the first round confirmed and certified by NNLS (the
         later rounds' raised margins are only ever reset).
+    backoff : int
+        Margin halvings allowed per goal in the first round.
 
     Returns
     -------
@@ -382,30 +508,56 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
     Raises
     ------
     InfeasibleError
-        If the rows are infeasible already at the base margin in the first round.
+        If the rows are infeasible in the first round (after any backoff); ``goal`` is
+        the index of the failing training goal.
     """
     features = policy_template.features
     goals = features.centers
     dense_goals = region_goal_grid(waypoint, config.dense_goal_grid)
     nearest = np.argmin(np.sum((dense_goals[:, None] - goals[None]) ** 2, axis=2), axis=1)
     per_panel = config.safety_points_per_panel * config.dense_factor
-    target = 0.5 * config.safety_margin
+    s_dense = features(dense_goals)
     rounds = []
     W = None
+    halvings = np.zeros(len(goals), dtype=int)
     if max_rounds is None:
         max_rounds = config.cutting_plane_rounds
-    for round_index in range(max_rounds + 1):
+    round_index = 0
+    while round_index <= max_rounds:
         try:
+            # DAQP's verdict is trusted while margins back off; only a final one is
+            # confirmed (and certified) by NNLS, far slower on large maps, below
             result = solve_safe(features, goals, constraints, fit=fit, ridge=config.ridge,
                                 warm_start=W if W is not None else warm_start,
-                                solver=config.qp_solver, confirm=confirm and W is None)
-        except InfeasibleError:
-            if W is None or np.allclose(constraints.margins, config.safety_margin):
-                if W is None:
-                    raise
+                                solver=config.qp_solver, confirm=False)
+        except InfeasibleError as exc:
+            j = getattr(exc, 'goal', None)
+            raised = not np.allclose(constraints.margins, constraints.base)
+            if W is not None and raised:
+                # raised margins went too far: back to the base ones
+                constraints.margins[:] = constraints.base
+                continue
+            lowerable = [g for g in getattr(exc, 'goals', [j]) if g is not None
+                         and halvings[g] < backoff]
+            if lowerable:
+                # the base margin (with the cuts so far) is too much for these goals
+                for g in lowerable:
+                    halvings[g] += 1
+                    constraints.base[g] *= 0.5
+                    constraints.margins[g] = constraints.base[g]
+                if log:
+                    log('  infeasible for ' + ', '.join(
+                        f'({goals[g][0]:.2f}, {goals[g][1]:.2f})' for g in lowerable)
+                        + ': margins lowered to ' + ', '.join(
+                        f'{constraints.base[g]:.4f}' for g in lowerable) + ' m/s')
+                continue
+            j = next(g for g in getattr(exc, 'goals', [j]) if halvings[g] >= backoff) \
+                if j is not None else None
+            if W is not None:
                 break
-            constraints.margins[:] = config.safety_margin
-            continue
+            if not confirm or j is None or exc.certificate is not None:
+                raise
+            result = _certified_or_exact(features, goals, constraints, fit, config, j)
         if result.status != 'solved' or not np.all(np.isfinite(result.W_free)):
             if W is None:
                 raise RuntimeError(f'policy QP failed for waypoint {waypoint.id}: '
@@ -414,7 +566,7 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
         W = result.W_free
         if result.duals is not None:
             constraints.duals = result.duals
-        margins = dense.margins(dense_goals, features(dense_goals) @ W)
+        margins = dense.margins(dense_goals, s_dense @ W)
         worst = float(margins.min())
         rounds.append({'round': round_index, 'goals': len(goals),
                        'points': len(constraints.sample), 'variables': result.n_variables,
@@ -427,20 +579,43 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
                 f'dense worst margin {worst:+.4f} m/s')
         if worst > 0 or round_index == max_rounds:
             break
+        # per dense goal: half the base margin of its nearest training goal
+        target = 0.5 * constraints.base[nearest]
         # The worst short point of each panel only: neighbours on the same panel are
         # nearly parallel rows and mostly slow the solver down.
-        low = margins.min(axis=0).reshape(-1, per_panel)
-        short = np.flatnonzero(low.min(axis=1) < target)
+        short_rows = margins < target[:, None]
+        low = np.where(short_rows, margins, np.inf).min(axis=0).reshape(-1, per_panel)
+        short = np.flatnonzero(np.isfinite(low.min(axis=1)))
         bad_points = short * per_panel + np.argmin(low[short], axis=1)
-        constraints.sample = constraints.sample.extend(dense.take(bad_points))
-        # Half the shortfall: the new points already recover part of it, and a margin
-        # raised too far makes the QP infeasible.
+        constraints.add_cuts(dense.take(bad_points))
+        # Half the shortfall, and at most half the base margin a round: the new points
+        # already recover part of it, and a margin raised too far makes the QP
+        # infeasible (a -4 m/s dip between points is not cured by asking for +2 m/s).
         shortfall = 0.5 * np.maximum(target - margins.min(axis=1), 0.0)
         for j in range(len(goals)):
             mine = shortfall[nearest == j]
             if len(mine):
-                constraints.margins[j] += mine.max()
+                constraints.margins[j] += min(mine.max(), 0.5 * constraints.base[j])
+        round_index += 1
     return W, rounds
+
+
+def _certified_or_exact(features, goals, constraints, fit, config, j):
+    """After DAQP found goal ``j`` infeasible: NNLS certifies that, or solves exactly.
+
+    Raises
+    ------
+    InfeasibleError
+        With the certificate, if NNLS agrees.
+    """
+    A, b = constraints.rows(goals[j], constraints.margins[j])
+    try:
+        solve_ldp(A, b)
+    except InfeasibleError as exact:
+        exact.goal = j
+        raise exact from None
+    return solve_safe(features, goals, constraints, fit=fit, ridge=config.ridge,
+                      solver='nnls')
 
 
 def initial_policy(basis, panels, waypoint, config, log=None, dense=None, speed_law='paper',
@@ -474,8 +649,10 @@ def initial_policy(basis, panels, waypoint, config, log=None, dense=None, speed_
 
     Raises
     ------
-    InfeasibleError
-        If no field of the basis satisfies the safety rows of some training goal.
+    UnsafeWaypointError
+        If no field of the basis satisfies the safety rows of some training goal, even
+        with its margin lowered ``margin_backoff`` times, or the cutting planes did not
+        make the dense check pass.
     """
     t0 = time.perf_counter()
     features = goal_features_for(waypoint, config)
@@ -487,10 +664,22 @@ def initial_policy(basis, panels, waypoint, config, log=None, dense=None, speed_
     points, normals = constraint_points(panels, config)
     constraints = SafetyConstraints(BoundarySample.on(basis, points, normals),
                                     np.full(len(features.centers), config.safety_margin))
-    W, rounds = solve_with_cuts(template, waypoint, config, constraints, dense, log=log,
-                                confirm=True)
+    try:
+        W, rounds = solve_with_cuts(template, waypoint, config, constraints, dense, log=log,
+                                    confirm=True, backoff=config.margin_backoff)
+    except InfeasibleError as exc:
+        j = getattr(exc, 'goal', 0)
+        failed = getattr(exc, 'goals', [j])
+        raise UnsafeWaypointError(waypoint.id, features.centers[j], constraints.base[j],
+                                  conflict_points(constraints.sample, exc.certificate),
+                                  goals=features.centers[failed]) from None
     policy = template.with_weights(W)
     report = dense_check(policy, panels, waypoint, config, sample=dense)
+    if not report.passed:
+        goals = region_goal_grid(waypoint, config.dense_goal_grid)
+        margins = dense.margins(goals, policy.weights(goals))
+        raise UnsafeWaypointError(waypoint.id, report.worst_goal, report.worst_margin,
+                                  worst_points(dense, margins), kind='dense')
     info = {'qp_rounds': rounds, 'time_s': time.perf_counter() - t0,
             'margins': constraints.margins.tolist(), 'safety': report.to_dict(),
             'constraints': constraints}
