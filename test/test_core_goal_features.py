@@ -71,9 +71,11 @@ def test_a_single_node_is_constant_and_bad_nodes_are_refused(paper_workspace):
 
 def test_config_selects_the_features(paper_workspace, paper_config):
     wp = paper_workspace.waypoint(3)
-    assert isinstance(goal_features_for(wp, paper_config), RbfGoalFeatures)
-    bilinear = goal_features_for(wp, replace(paper_config, goal_features='bilinear',
-                                             rbf_grid=4))
+    assert paper_config.goal_features == 'bilinear'
+    assert isinstance(goal_features_for(wp, paper_config), BilinearGoalFeatures)
+    rbf = goal_features_for(wp, replace(paper_config, goal_features='rbf'))
+    assert isinstance(rbf, RbfGoalFeatures)
+    bilinear = goal_features_for(wp, replace(paper_config, rbf_grid=4))
     assert isinstance(bilinear, BilinearGoalFeatures)
     assert len(bilinear.centers) == 16
 
@@ -106,8 +108,13 @@ def test_policy_files_keep_the_feature_kind(paper_workspace, paper_config, paper
     np.testing.assert_array_equal(loaded.velocity(pts, goals), policy.velocity(pts, goals))
 
 
-def test_files_without_a_feature_kind_hold_rbfs(paper_initial):
-    policy, _ = paper_initial[1]
+def test_files_without_a_feature_kind_hold_rbfs(paper_workspace, paper_config, paper_basis):
+    _, basis = paper_basis
+    features = goal_features_for(paper_workspace.waypoint(1),
+                                 replace(paper_config, goal_features='rbf'))
+    rng = np.random.default_rng(2)
+    policy = FatasPolicy.from_free_weights(basis, features,
+                                           rng.normal(0, 0.05, (len(features), len(basis))))
     arrays = policy.to_arrays()
     del arrays['goal_features']
     features = features_from_arrays(arrays)

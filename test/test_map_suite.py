@@ -7,7 +7,7 @@ from shapely.geometry import Point, box
 from ahpf_nav_ros.core import map_suite
 from ahpf_nav_ros.core.basis import build_basis
 from ahpf_nav_ros.core.config import TrainingConfig
-from ahpf_nav_ros.core.workspace import Workspace
+from ahpf_nav_ros.core.workspace import DEFAULT_INFLATION, Workspace
 
 
 @pytest.fixture(scope='module')
@@ -34,7 +34,7 @@ def test_every_entry_builds_with_the_defaults(name, cache, built):
     ws = entry.workspace
     assert entry.name == name
     assert ws.training == {} and ws.training_config == TrainingConfig()
-    assert ws.inflation == 'mitre'
+    assert ws.inflation == DEFAULT_INFLATION == 'round'
     assert len(ws.waypoints) >= 4
     centres = np.array([wp.center for wp in ws.waypoints])
     assert np.all(ws.contains(centres))
@@ -65,7 +65,7 @@ def test_ci_subset_is_small(built):
         panels, _ = build_basis(ws, ws.training_config)
         xmin, ymin, xmax, ymax = ws.boundary.bounds
         assert max(xmax - xmin, ymax - ymin) <= 11.0, name
-        assert len(panels) <= 300, name
+        assert len(panels) <= 500, name
 
 
 def test_warehouse_overrides_are_stripped():

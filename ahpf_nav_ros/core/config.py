@@ -20,25 +20,44 @@ class TrainingConfig:
     panel_length : float
         Target boundary panel length ``h`` in metres.
     panel_offset : float
-        Outward offset of each source copy, as a fraction of ``h``.
+        Outward offset of each source copy, as a fraction of ``h`` (less where the
+        obstacle is thin, see :func:`.basis.adaptive_panels`; panels there are shortened
+        to ``offset / panel_offset``). Deep sources give smooth fields that can follow
+        the flow through a building: on generated floor plans the best worst inward
+        speed a linear programme reached for one goal rose from 0.0009 m/s at 0.4 to
+        0.040 m/s at 0.8 (docs/defaults.md).
     panel_end_trim : float
         How much each source copy is shortened at both ends, as a fraction of the
-        offset, so that no source end lies on a neighbouring edge at a corner.
+        offset. 0: sources meet at panel junctions; trimmed sources left the junctions
+        uncontrolled and made the office map's rows infeasible at any margin (sources
+        too near the free space at corners are pulled in by the adaptive offsets).
     goal_features : str
-        ``'rbf'`` (the paper's Gaussian RBFs) or ``'bilinear'`` (hat functions on the
-        same grid; exact for weights linear in the goal, see :mod:`.policy`).
+        ``'bilinear'`` (hat functions on the feature grid, exact for weights linear in
+        the goal: the safety rows move linearly with it, so fields between the training
+        goals stay safe) or ``'rbf'`` (the paper's Gaussian RBFs, see :mod:`.policy`).
     rbf_grid : int
         Feature centres per axis over each waypoint region (``rbf_grid**2`` in all).
     rbf_overlap : float
         Value ``c`` at which two neighbouring RBFs overlap at their midpoint.
     safety_points_per_panel : int
-        Constraint points per panel, including points near both panel ends.
+        Constraint points per panel, including points near both panel ends. Four, with
+        the cutting planes adding what the dense check finds: eight near-parallel rows
+        per panel made the problems ill-conditioned (solution norms 100x larger) and
+        twice as slow without making them safer.
     safety_end_inset : float
         Distance of the first and last constraint point from the panel's ends, as a
         fraction of its length; 0 puts points on the vertices themselves, where the
         field of offset sources is smooth and the largest dips between points were.
     safety_margin : float
         Required inward speed ``n . u`` at constraint points, m/s.
+    margin_backoff : int
+        How often the margin of a training goal may be halved when its safety rows are
+        infeasible (only ``n . u > 0`` is required; the margin is a buffer).
+    refine_rounds : int
+        How often a waypoint whose safety failed is retried with its panels halved (in
+        length and offset) near the points where it failed.
+    refine_radius : float
+        Radius around those points within which panels are refined, m.
     dense_factor : int
         Dense safety check: boundary points per constraint point.
     dense_goal_grid : int
@@ -107,14 +126,17 @@ class TrainingConfig:
 
     basis_kind: str = 'panel'
     panel_length: float = 0.25
-    panel_offset: float = 0.4
-    panel_end_trim: float = 0.5
-    goal_features: str = 'rbf'
+    panel_offset: float = 0.8
+    panel_end_trim: float = 0.0
+    goal_features: str = 'bilinear'
     rbf_grid: int = 3
     rbf_overlap: float = 0.6
-    safety_points_per_panel: int = 8
-    safety_end_inset: float = 0.02
+    safety_points_per_panel: int = 4
+    safety_end_inset: float = 0.0
     safety_margin: float = 0.1
+    margin_backoff: int = 6
+    refine_rounds: int = 2
+    refine_radius: float = 0.75
     dense_factor: int = 10
     dense_goal_grid: int = 5
     qp_solver: str = 'daqp'
@@ -192,7 +214,7 @@ class TrainingConfig:
                 raise WorkspaceError(f'{key}.{name}', f'must be one of {allowed}')
         positive = ('panel_length', 'panel_offset', 'safety_margin', 'rollout_max_time',
                     'rollout_max_step', 'rollout_atol', 'rollout_rtol', 'rollout_tolerance',
-                    'record_spacing', 'record_dt',
+                    'record_spacing', 'record_dt', 'refine_radius',
                     'speed_cap',
                     'grid_spacing', 'vstar_resolution', 'pgd_eps')
         for name in positive:
@@ -212,6 +234,7 @@ class TrainingConfig:
         minimum = {'rbf_grid': 1, 'safety_points_per_panel': 2, 'dense_factor': 1,
                    'dense_goal_grid': 2,
                    'cutting_plane_rounds': 0, 'iterations': 0, 'rollout_max_steps': 1,
+                   'margin_backoff': 0, 'refine_rounds': 0,
                    'boundary_starts': 4, 'pgd_steps_per_refresh': 1,
                    'pgd_projection_sweeps': 1, 'pgd_batch': 1}
         for name, low in minimum.items():
