@@ -30,6 +30,11 @@
   <exec_depend>python3-osqp-pip</exec_depend>
   <exec_depend>python3-scikit-fmm-pip</exec_depend>
   <exec_depend>python3-elkai-pip</exec_depend>
+  <exec_depend>python3-daqp-pip</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-dask</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
+  <exec_depend>python3-threadpoolctl</exec_depend>
   <exec_depend>python3-ompl-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

@@ -10,7 +10,7 @@ random trajectories (starts uniform in the free space, goals uniform in a random
 waypoint's region) touch a blocked cell of the map (map-based workspaces) or a raw
 obstacle or the raw boundary, with the robot's radius (polygon workspaces).
 
-    .venv/bin/python benchmarks/bench_maps.py --check              # build only (seconds)
+    .venv/bin/python benchmarks/bench_maps.py --check              # feasibility step only
     .venv/bin/python benchmarks/bench_maps.py --maps paper,pillars --jobs 2
     .venv/bin/python benchmarks/bench_maps.py --count 20 --jobs 2 --json maps.json
 
@@ -53,17 +53,15 @@ def log(message):
     print(message, file=sys.stderr, flush=True)
 
 
-def feasibility_check(workspace):
-    """HOOK (issue 10, item 5): the trainer's feasibility step, once the lead lands it.
+def feasibility_check(workspace, log):
+    """The trainer's feasibility step (``train_policies --check``) on every waypoint.
 
-    Looks for ``ahpf_nav_ros.core.pipeline.check_workspace(workspace)`` (the function
-    behind ``train_policies --check``); returns None while the trainer has none, else
-    what it returns. Adapt the name here when it lands.
+    Returns
+    -------
+    list of dict
+        :func:`ahpf_nav_ros.core.pipeline.check_workspace`'s results, in waypoint order.
     """
-    check = getattr(pipeline, 'check_workspace', None)
-    if check is None:
-        return None
-    return check(workspace)
+    return pipeline.check_workspace(workspace, log=log)
 
 
 def narrowest_features(workspace, spacing=0.02, reach=1.0):
@@ -245,8 +243,14 @@ def bench_map(name, args, cache):
     log(f'[{name}] {entry.kind}, {length:.1f} m of boundary, {holes} holes, '
         f'{len(panels)} panels, {len(ws.waypoints)} waypoints')
     if args.check:
-        check = feasibility_check(ws)
-        row['check'] = None if check is None else str(check)
+        check = feasibility_check(ws, lambda m: None)
+        failed = [c for c in check if not c['feasible']]
+        row['feasible'] = not failed
+        margins = [c['dense_worst_margin'] for c in check if c['feasible']]
+        row['worst_margin'] = min(margins) if margins and not failed else math.nan
+        row['s_per_waypoint'] = float(np.mean([c['time_s'] for c in check]))
+        for c in failed:
+            log(f'[{name}] {c["error"]}')
     else:
         try:
             train_and_judge(entry, args, row)
@@ -297,8 +301,8 @@ def main(argv=None):
     parser.add_argument('--count', type=int, default=map_suite.DEFAULT_COUNT,
                         help='generated maps in the default list (default %(default)s)')
     parser.add_argument('--check', action='store_true',
-                        help='only build every workspace and basis (and the trainer\'s '
-                        'feasibility check, once there is one)')
+                        help='only build every workspace and basis and run the trainer\'s '
+                        'feasibility step (train_policies --check), no training')
     parser.add_argument('--jobs', type=int, default=1, help='training processes')
     parser.add_argument('--seed', type=int, default=0, help='training and sampling seed')
     parser.add_argument('--method', choices=('qp', 'pgd', 'initial'),

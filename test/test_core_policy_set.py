@@ -27,6 +27,13 @@ def policy_copy(paper_policy_dir, tmp_path):
     return dst
 
 
+def wp_file(directory, wid, key='file'):
+    """The policy file of waypoint ``wid`` that the manifest names (content-addressed)."""
+    manifest = read_json(directory / MANIFEST)
+    entry = next(e for e in manifest['waypoints'] if e['id'] == wid)
+    return directory / entry[key]
+
+
 def read_json(path):
     with open(path, encoding='utf-8') as stream:
         return json.load(stream)
@@ -113,17 +120,17 @@ def test_manifest_contents(paper_policy_dir, paper_workspace, paper_initial, pap
 # ---------------------------------------------------------------- refusals
 
 def test_tampered_npz_is_refused(policy_copy):
-    path = policy_copy / 'waypoint_2.npz'
+    path = wp_file(policy_copy, 2)
     data = bytearray(path.read_bytes())
     data[len(data) // 2] ^= 0x01
     path.write_bytes(bytes(data))
-    with pytest.raises(PolicyError, match='waypoint_2.npz does not match the sha256'):
+    with pytest.raises(PolicyError, match=rf'{path.name} does not match the sha256'):
         PolicySet.load(policy_copy)
 
 
 def test_swapped_npz_is_refused(policy_copy):
     """A valid policy file of another waypoint is still not the one the manifest names."""
-    shutil.copyfile(policy_copy / 'waypoint_1.npz', policy_copy / 'waypoint_3.npz')
+    shutil.copyfile(wp_file(policy_copy, 1), wp_file(policy_copy, 3))
     with pytest.raises(PolicyError, match='sha256'):
         PolicySet.load(policy_copy)
 
@@ -131,8 +138,9 @@ def test_swapped_npz_is_refused(policy_copy):
 def test_missing_files_are_refused(policy_copy, tmp_path):
     with pytest.raises(PolicyError, match='does not exist'):
         PolicySet.load(tmp_path / 'no_such_dir')
-    os.unlink(policy_copy / 'waypoint_4.npz')
-    with pytest.raises(PolicyError, match=r'waypoint_4.npz is missing'):
+    gone = wp_file(policy_copy, 4)
+    os.unlink(gone)
+    with pytest.raises(PolicyError, match=rf'{gone.name} is missing'):
         PolicySet.load(policy_copy)
     os.unlink(policy_copy / MANIFEST)
     with pytest.raises(PolicyError, match=r'manifest.json is missing: not a policy directory'):
@@ -239,12 +247,13 @@ def test_first_run_logged_training(paper_policy_dir):
 # ---------------------------------------------------------------- failed waypoints
 
 def test_a_failed_waypoint_loads_as_unavailable(policy_copy):
+    gone = wp_file(policy_copy, 3)
     manifest = read_json(policy_copy / MANIFEST)
     entry = next(e for e in manifest['waypoints'] if e['id'] == 3)
     for key in ('file', 'sha256', 'initial_file', 'initial_sha256'):
         entry.pop(key)
     entry.update(status='failed', error='safety rows infeasible for goal (1.0, 4.0)')
-    os.unlink(policy_copy / 'waypoint_3.npz')
+    os.unlink(gone)
     write_json(policy_copy / MANIFEST, manifest)
     ps = PolicySet.load(policy_copy)
     assert ps.waypoint_ids == [1, 2, 4]

@@ -328,11 +328,14 @@ def test_bad_directory_exit_code_2(tmp_path, paper_policy_dir, capsys):
 
     copy = tmp_path / 'copy'
     shutil.copytree(paper_policy_dir[0], copy)
-    with open(copy / 'waypoint_2_initial.npz', 'ab') as stream:
+    manifest = json.loads((copy / 'manifest.json').read_text())
+    name = next(e['initial_file'] for e in manifest['waypoints'] if e['id'] == 2)
+    assert name.startswith('waypoint_2_initial-') and name.endswith('.npz')
+    with open(copy / name, 'ab') as stream:
         stream.write(b'\0')
     assert evaluate.main([str(copy), '--no-rrt']) == 2
     err = capsys.readouterr().err
-    assert err.count('\n') == 1 and 'sha256' in err and 'waypoint_2_initial.npz' in err
+    assert err.count('\n') == 1 and 'sha256' in err and name in err
 
 
 def test_no_rrt_imports_neither_ompl_nor_matplotlib(paper_policy_dir, tmp_path):

@@ -28,7 +28,8 @@ def transition_costs(workspace, policies, config, points=None):
     ----------
     workspace : Workspace
     policies : dict of int -> FatasPolicy
-        Policy per waypoint id.
+        Policy per waypoint id; a waypoint without one (failed training) gets NaN in
+        its column and row.
     config : TrainingConfig
         Rollout settings.
     points : dict of int -> (2,), optional
@@ -42,7 +43,7 @@ def transition_costs(workspace, policies, config, points=None):
         Row = start waypoint, column = goal waypoint; NaN on the diagonal and where a
         rollout did not converge.
     status : ndarray of int, shape (n, n)
-        Rollout status per transition (-1 on the diagonal).
+        Rollout status per transition (-1 on the diagonal and where not computed).
     """
     ids = [wp.id for wp in workspace.waypoints]
     ref = waypoint_points(workspace, points)
@@ -50,7 +51,11 @@ def transition_costs(workspace, policies, config, points=None):
     costs = np.full((n, n), np.nan)
     status = np.full((n, n), -1)
     for j, wid in enumerate(ids):
-        rows = [i for i in range(n) if i != j]
+        if wid not in policies:
+            continue
+        rows = [i for i in range(n) if i != j and ids[i] in policies]
+        if not rows:
+            continue
         starts = np.array([ref[ids[i]] for i in rows])
         res = rollout_policy(policies[wid], workspace, starts, ref[wid], config)
         costs[rows, j] = res.cost

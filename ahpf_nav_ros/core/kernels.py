@@ -12,11 +12,20 @@ safety.
 """
 
 import math
+import os
 
+import numba
 import numpy as np
 from numba import njit, prange
 
 from ahpf_nav_ros.core.basis import PANEL
+
+if 'NUMBA_THREADING_LAYER' not in os.environ:
+    # The parallel kernels must survive fork (the trainer's process pool forks after
+    # the parent has run them); GNU OpenMP, numba's first choice here, aborts a forked
+    # child that touches it. The built-in workqueue layer is fork-safe, and our kernels
+    # are called from one thread at a time.
+    numba.config.THREADING_LAYER = 'workqueue'
 
 LAW_PAPER = 0
 LAW_OPTIMAL = 1

@@ -2,21 +2,27 @@
 
 Per waypoint: the safe minimum-norm policy (eq. 13), then (unless ``method='initial'``)
 the optimiser, then the dense safety check of what is saved. Then the initial and final
-transition-cost matrices and the ATSP visiting cycle go into the manifest.
+transition-cost matrices and the ATSP visiting cycle go into the manifest. A waypoint
+for which no safe field exists (:class:`~ahpf_nav_ros.core.safety.UnsafeWaypointError`)
+does not stop the run: it is recorded as failed, with the reason, and the others are
+trained and written.
 
-Re-running with the same workspace, settings and seed reuses every waypoint whose
-files are intact. New files are staged in ``.staging/`` and moved into place only when
-all waypoints are done; the old manifest is removed first, so an interrupted run never
-leaves a manifest that points at files it does not describe.
+Waypoints train in this process, in local worker processes or on a Dask cluster
+(:mod:`.executors`); the files are the same wherever they trained.
+
+Re-running with the same workspace, settings and seed reuses every waypoint whose files
+are intact. The directory is always a complete policy set: new policy files get names
+of their own (``waypoint_<id>-<sha>.npz``, so they never overwrite a file the current
+manifest names), the new manifest replaces the old one atomically, and only then are
+the files nobody names any more removed. An interrupted or killed run leaves the old
+set (and perhaps some unreferenced new files, removed by the next run).
 """
 
 import datetime
 import hashlib
 import json
 import os
-import shutil
 import time
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -24,15 +30,15 @@ from threadpoolctl import threadpool_limits
 from ahpf_nav_ros.core import costs as cost_tables
 from ahpf_nav_ros.core.basis import build_basis
 from ahpf_nav_ros.core.config import TrainingConfig
+from ahpf_nav_ros.core.executors import emit, make_runner
 from ahpf_nav_ros.core.policy import FatasPolicy
-from ahpf_nav_ros.core.policy_set import (MANIFEST, SCHEMA_VERSION, PolicySet, policy_bytes,
-                                          load_policy_file, read_manifest, sha256_file,
-                                          waypoint_file,
+from ahpf_nav_ros.core.policy_set import (FAILED, SCHEMA_VERSION, PolicySet,
+                                          atomic_write, load_policy_file, policy_bytes,
+                                          read_manifest, sha256_file, waypoint_file,
                                           write_manifest)
-from ahpf_nav_ros.core.safety import dense_check, dense_sample, initial_policy
+from ahpf_nav_ros.core.safety import (UnsafeWaypointError, dense_check, dense_sample,
+                                      initial_policy)
 from ahpf_nav_ros.core.workspace import Workspace
-
-STAGING = '.staging'
 
 
 def _hash_json(value):
@@ -44,7 +50,14 @@ def _print(message):
     print(message, flush=True)
 
 
-def train_waypoint(workspace, wid, config, seed=0, log=_print):
+def stages(config):
+    """Progress stages of one waypoint: the initial QP, then each optimiser round."""
+    if config.method == 'initial':
+        return 1
+    return 1 + config.iterations + (1 if config.warm_start == 'eikonal' else 0)
+
+
+def train_waypoint(workspace, wid, config, seed=0, log=_print, progress=None):
     """Train one waypoint (BLAS single-threaded, see :func:`_train_waypoint`).
 
     Parameters
@@ -54,6 +67,8 @@ def train_waypoint(workspace, wid, config, seed=0, log=_print):
     config : TrainingConfig
     seed : int
     log : callable
+    progress : callable, optional
+        ``progress(done, total, text)`` after each stage (:func:`stages`).
 
     Returns
     -------
@@ -62,34 +77,76 @@ def train_waypoint(workspace, wid, config, seed=0, log=_print):
     info : dict
         Timings, QP statistics, optimiser history and the dense safety check of the
         saved (final) policy.
+
+    Raises
+    ------
+    UnsafeWaypointError
+        If no safe field exists for some goal of the waypoint.
     """
     # The matrices here are small (K ~ 100-1000) and the parallel work is the compiled
     # rollouts' threads and the waypoint processes: a multi-threaded BLAS only competes
     # with them. Measured on 2 cores with another job running: B^T B for 4,600 x 118
     # took 96-137 ms with OpenBLAS's threads and 4 ms on one.
     with threadpool_limits(limits=1, user_api='blas'):
-        return _train_waypoint(workspace, wid, config, seed, log)
+        return _train_waypoint(workspace, wid, config, seed, log, progress)
 
 
-def _train_waypoint(workspace, wid, config, seed, log):
-    t0 = time.perf_counter()
+def _safe_initial(workspace, wid, config, log):
+    """The safe initial policy of a waypoint, refining the panels where it fails.
+
+    Returns
+    -------
+    panels, basis, dense, initial, init_info, refinements
+    """
     waypoint = workspace.waypoint(wid)
-    panels, basis = build_basis(workspace, config)
-    log(f'[waypoint {wid}] {len(basis)} basis functions, {len(panels)} panels')
-    dense = dense_sample(basis, panels, config)
-    initial, init_info = initial_policy(basis, panels, waypoint, config,
-                                        log=lambda m: log(f'[waypoint {wid}]{m}'),
-                                        dense=dense, speed_law=config.speed_law,
-                                        gain=np.sqrt(workspace.alpha / workspace.beta))
+    refine = []
+    while True:
+        panels, basis = build_basis(workspace, config, refine)
+        log(f'[waypoint {wid}] {len(basis)} basis functions, {len(panels)} panels')
+        dense = dense_sample(basis, panels, config)
+        try:
+            initial, init_info = initial_policy(
+                basis, panels, waypoint, config, log=lambda m: log(f'[waypoint {wid}]{m}'),
+                dense=dense, speed_law=config.speed_law,
+                gain=np.sqrt(workspace.alpha / workspace.beta))
+            return panels, basis, dense, initial, init_info, len(refine)
+        except UnsafeWaypointError as exc:
+            if len(refine) >= config.refine_rounds:
+                raise
+            # finer panels where it failed: the field there must change faster than
+            # the sources behind the panels let it
+            refine.append((np.array([c[:2] for c in exc.conflicts]).reshape(-1, 2),
+                           config.refine_radius))
+            where = ', '.join(f'({x:.2f}, {y:.2f})' for x, y, _ in exc.conflicts[:3])
+            log(f'[waypoint {wid}] not safe yet ({exc.kind}, near {where}); refining the '
+                f'panels within {config.refine_radius:g} m of {len(exc.conflicts)} points')
+
+
+def _train_waypoint(workspace, wid, config, seed, log, progress):
+    t0 = time.perf_counter()
+    total = stages(config)
+    if progress:
+        progress(0, total, 'started')
+    waypoint = workspace.waypoint(wid)
+    panels, basis, dense, initial, init_info, refinements = _safe_initial(workspace, wid,
+                                                                          config, log)
+    if progress:
+        progress(1, total, 'initial policy')
     constraints = init_info.pop('constraints')
-    info = {'initial': init_info, 'basis_size': len(basis), 'method': config.method}
+    info = {'initial': init_info, 'basis_size': len(basis), 'method': config.method,
+            'refinements': refinements}
     final = initial
     if config.method != 'initial':
         from ahpf_nav_ros.core.optimise import optimise_policy
 
+        def step(done, text):
+            if progress:
+                progress(min(1 + done, total), total, text)
+
         final, opt_info = optimise_policy(workspace, initial, panels, waypoint, config,
                                           seed=seed, log=lambda m: log(f'[waypoint {wid}] {m}'),
-                                          constraints=constraints, dense=dense)
+                                          constraints=constraints, dense=dense,
+                                          progress=step)
         info['optimiser'] = opt_info
     report = dense_check(final, panels, waypoint, config, sample=dense)
     if not report.passed:
@@ -102,14 +159,107 @@ def _train_waypoint(workspace, wid, config, seed, log):
     info['time_s'] = time.perf_counter() - t0
     log(f'[waypoint {wid}] done in {info["time_s"]:.1f} s, dense worst margin '
         f'{report.worst_margin:+.4f} m/s ({"passed" if report.passed else "FAILED"})')
+    if progress:
+        progress(total, total, 'done')
     return initial, final, info
 
 
-def _train_job(args):
-    ws_dict, wid, cfg_dict, seed = args
+def check_waypoint(workspace, wid, config, log=_print):
+    """The feasibility step of one waypoint: its safe initial policy, no optimiser.
+
+    The same basis, QP, cutting planes, margin backoff and panel refinement as
+    :func:`train_waypoint`, so a waypoint that passes here trains (the optimiser falls
+    back to the initial policy rather than fail); seconds to a minute per waypoint,
+    so a map can be fixed before a long training run.
+
+    Returns
+    -------
+    dict
+        ``id``, ``feasible``, ``panels``, ``margins`` (per training goal, m/s, after any
+        backoff), ``dense_worst_margin`` (m/s), ``refinements``, ``time_s``, and
+        ``error`` / ``details`` when infeasible.
+    """
+    with threadpool_limits(limits=1, user_api='blas'):
+        t0 = time.perf_counter()
+        out = {'id': wid}
+        try:
+            panels, _, _, _, info, refinements = _safe_initial(workspace, wid, config, log)
+        except UnsafeWaypointError as exc:
+            out.update(feasible=False, error=exc.summary(), details=exc.to_dict())
+        else:
+            out.update(feasible=True, panels=len(panels), margins=info['margins'],
+                       dense_worst_margin=info['safety']['worst_margin'],
+                       refinements=refinements)
+        out['time_s'] = time.perf_counter() - t0
+        return out
+
+
+def _train_job(ws_dict, wid, cfg_dict, seed):
+    """A waypoint's training as a worker runs it: events out, arrays back."""
     workspace = Workspace.from_dict(ws_dict)
-    initial, final, info = train_waypoint(workspace, wid, TrainingConfig(**cfg_dict), seed)
-    return wid, initial.to_arrays(), final.to_arrays(), info
+    config = TrainingConfig(**cfg_dict)
+    t0 = time.perf_counter()
+
+    def log(message):
+        emit({'kind': 'log', 'wid': wid, 'text': message})
+
+    def progress(done, total, text):
+        emit({'kind': 'progress', 'wid': wid, 'done': done, 'total': total, 'text': text})
+
+    try:
+        initial, final, info = train_waypoint(workspace, wid, config, seed, log=log,
+                                              progress=progress)
+    except UnsafeWaypointError as exc:
+        log(f'[waypoint {wid}] FAILED: {exc.summary()}')
+        progress(stages(config), stages(config), 'failed')
+        return {'status': FAILED, 'error': exc.summary(), 'details': exc.to_dict(),
+                'time_s': time.perf_counter() - t0}
+    return {'status': 'trained', 'initial': initial.to_arrays(), 'final': final.to_arrays(),
+            'info': info}
+
+
+def _check_job(ws_dict, wid, cfg_dict):
+    def log(message):
+        emit({'kind': 'log', 'wid': wid, 'text': message})
+
+    return check_waypoint(Workspace.from_dict(ws_dict), wid, TrainingConfig(**cfg_dict),
+                          log=log)
+
+
+def _threads(jobs):
+    return max(1, (os.cpu_count() or 1) // max(1, jobs))
+
+
+def _run(workspace, job, ids, args, jobs, scheduler, log, progress, dask_local=False):
+    """Run ``job(ws_dict, wid, *args)`` for every id on the chosen runner."""
+    runner = make_runner(jobs, scheduler, dask_local=dask_local, log=log)
+    ws_dict = workspace.to_dict()
+    payloads = [(wid, {'fn': job, 'args': (ws_dict, wid) + tuple(args),
+                       'threads': _threads(jobs) if jobs > 1 else None}) for wid in ids]
+    results = {}
+
+    def on_event(event):
+        if event.get('kind') == 'log':
+            log(event['text'])
+        elif progress is not None:
+            progress(event)
+
+    runner.run(payloads, on_event, results.__setitem__)
+    return results, runner.name
+
+
+def check_workspace(workspace, config=None, jobs=1, scheduler=None, log=_print):
+    """:func:`check_waypoint` for every waypoint (``train_policies --check``).
+
+    Returns
+    -------
+    list of dict
+        In workspace order.
+    """
+    config = config or workspace.training_config
+    results, _ = _run(workspace, _check_job, workspace.waypoint_ids, (config.to_dict(),),
+                      jobs, scheduler, log, None)
+    return [results[wid] for wid in workspace.waypoint_ids]
 
 
 def _reusable(out_dir, manifest, settings_hash):
@@ -118,6 +268,8 @@ def _reusable(out_dir, manifest, settings_hash):
         return {}
     out = {}
     for entry in manifest.get('waypoints', []):
+        if entry.get('status') == FAILED:
+            continue          # a failure is tried again
         ok = True
         for key in ('file', 'initial_file'):
             path = os.path.join(out_dir, str(entry.get(key)))
@@ -129,7 +281,7 @@ def _reusable(out_dir, manifest, settings_hash):
 
 
 def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=None,
-                    log=_print):
+                    log=_print, scheduler=None, progress=None, dask_local=False):
     """Train a workspace's waypoints and write the policy directory.
 
     Parameters
@@ -142,15 +294,23 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
     seed : int
         Seed of every random choice of the optimiser.
     jobs : int
-        Waypoints trained in parallel (processes).
+        Waypoints trained in parallel on this machine.
     waypoints : list of int, optional
         Ids to (re)train; the others are reused from an existing directory when
         possible and trained otherwise.
     log : callable
+        Receives every log line (also those of workers).
+    scheduler : str, optional
+        Address of a running Dask scheduler to train on.
+    progress : callable, optional
+        ``progress(event)`` with ``wid``, ``done``, ``total``, ``text`` per stage.
+    dask_local : bool
+        With ``jobs > 1``: a Dask LocalCluster instead of a process pool.
 
     Returns
     -------
     PolicySet
+        Failed waypoints are in its ``failed``.
     """
     config = config or workspace.training_config
     out_dir = os.fspath(out_dir)
@@ -170,49 +330,54 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
         if wid not in todo:
             log(f'[waypoint {wid}] up to date, reused')
     t0 = time.perf_counter()
-    results = {}
-    if jobs > 1 and len(todo) > 1:
-        args = [(ws_dict, wid, config.to_dict(), seed) for wid in todo]
-        with ProcessPoolExecutor(max_workers=min(jobs, len(todo))) as pool:
-            for wid, init_arr, final_arr, info in pool.map(_train_job, args):
-                results[wid] = (FatasPolicy.from_arrays(init_arr),
-                                FatasPolicy.from_arrays(final_arr), info)
-    else:
-        for wid in todo:
-            results[wid] = train_waypoint(workspace, wid, config, seed, log=log)
+    outcomes, where = {}, 'nothing to train'
+    if todo:
+        outcomes, where = _run(workspace, _train_job, todo, (config.to_dict(), seed), jobs,
+                               scheduler, log, progress, dask_local)
     train_time = time.perf_counter() - t0
 
-    initial, final, entries = {}, {}, []
-    staging = os.path.join(out_dir, STAGING)
-    os.makedirs(staging, exist_ok=True)
+    initial, final, entries, blobs = {}, {}, [], {}
     for wid in ids:
-        if wid in results:
-            init_pol, final_pol, info = results[wid]
-            files = {}
-            for tag, pol in (('', final_pol), ('_initial', init_pol)):
-                name = waypoint_file(wid, initial=bool(tag))
+        outcome = outcomes.get(wid)
+        if outcome is not None and outcome['status'] == FAILED:
+            entries.append({'id': wid, 'status': FAILED, 'error': outcome['error'],
+                            'details': outcome['details'],
+                            'stats': {'time_s': outcome['time_s']}})
+            continue
+        if outcome is not None:
+            init_pol = FatasPolicy.from_arrays(outcome['initial'])
+            final_pol = FatasPolicy.from_arrays(outcome['final'])
+            info = outcome['info']
+            entry = {'id': wid, 'status': 'trained', 'safety': info['safety'], 'stats': info}
+            for key, pol in (('', final_pol), ('initial_', init_pol)):
                 data = policy_bytes(pol)
-                with open(os.path.join(staging, name), 'wb') as stream:
-                    stream.write(data)
-                files[tag] = (name, hashlib.sha256(data).hexdigest())
-            entry = {'id': wid, 'file': files[''][0], 'sha256': files[''][1],
-                     'initial_file': files['_initial'][0],
-                     'initial_sha256': files['_initial'][1], 'safety': info['safety'],
-                     'stats': info}
+                sha = hashlib.sha256(data).hexdigest()
+                name = waypoint_file(wid, initial=bool(key), digest=sha)
+                blobs[name] = data
+                entry[f'{key}file'] = name
+                entry[f'{key}sha256'] = sha
         else:
-            entry = reuse[wid]
+            entry = dict(reuse[wid], status='trained')
             init_pol = load_policy_file(os.path.join(out_dir, entry['initial_file']),
                                         entry['initial_sha256'])
             final_pol = load_policy_file(os.path.join(out_dir, entry['file']), entry['sha256'])
         initial[wid], final[wid] = init_pol, final_pol
         entries.append(entry)
+    failed = [e['id'] for e in entries if e.get('status') == FAILED]
+    trained = [wid for wid in ids if wid in final]
 
     log('transition costs (initial and final policies) ...')
     _, c_init, s_init = cost_tables.transition_costs(workspace, initial, config)
     _, c_final, s_final = cost_tables.transition_costs(workspace, final, config)
-    from ahpf_nav_ros.core.tsp import solve_atsp_cycle
+    atsp = {'cycle': [], 'cost': None}
+    if len(trained) >= 2:
+        from ahpf_nav_ros.core.tsp import solve_atsp_cycle
 
-    order, cycle_cost = solve_atsp_cycle(_penalised(c_final))
+        rows = [ids.index(wid) for wid in trained]
+        order, cycle_cost = solve_atsp_cycle(_penalised(c_final[np.ix_(rows, rows)]))
+        atsp = {'cycle': [trained[k] for k in order], 'cost': float(cycle_cost)}
+    elif trained:
+        atsp = {'cycle': list(trained), 'cost': 0.0}
     manifest = {
         'schema_version': SCHEMA_VERSION,
         'created': datetime.datetime.now(datetime.timezone.utc).isoformat(),
@@ -222,26 +387,38 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
         'seed': seed,
         'settings_hash': settings_hash,
         'method': config.method,
+        'speed_law': config.speed_law,
         'waypoints': entries,
+        'failed_waypoints': failed,
         'transition_costs': {'ids': ids, 'initial': cost_tables.matrix_to_json(c_init),
                              'final': cost_tables.matrix_to_json(c_final),
                              'initial_status': s_init.tolist(),
                              'final_status': s_final.tolist()},
-        'atsp': {'cycle': [ids[k] for k in order], 'cost': float(cycle_cost)},
-        'timings': {'train_s': train_time, 'jobs': jobs,
-                    'per_waypoint_s': {str(w): results[w][2]['time_s'] for w in results}},
-        'safety_passed': all(e['safety']['passed'] for e in entries),
+        'atsp': atsp,
+        'timings': {'train_s': train_time, 'jobs': jobs, 'runner': where,
+                    'per_waypoint_s': {str(w): (o['info']['time_s'] if 'info' in o
+                                                else o['time_s'])
+                                       for w, o in outcomes.items()}},
+        'safety_passed': all(e['safety']['passed'] for e in entries if 'safety' in e),
     }
-    # Commit: drop the old manifest, move the new files in, write the new manifest.
-    manifest_path = os.path.join(out_dir, MANIFEST)
-    if os.path.exists(manifest_path) and results:
-        os.unlink(manifest_path)
-    for name in os.listdir(staging):
-        os.replace(os.path.join(staging, name), os.path.join(out_dir, name))
-    shutil.rmtree(staging, ignore_errors=True)
-    write_manifest(out_dir, manifest)
-    log(f'wrote {out_dir} ({len(ids)} waypoints, {train_time:.1f} s training)')
+    _commit(out_dir, blobs, manifest)
+    log(f'wrote {out_dir} ({len(trained)} of {len(ids)} waypoints trained'
+        + (f', failed: {failed}' if failed else '') + f', {train_time:.1f} s training)')
     return PolicySet.load(out_dir)
+
+
+def _commit(out_dir, blobs, manifest):
+    """Write new policy files, then the manifest (the commit), then drop stale files."""
+    for name, data in blobs.items():
+        atomic_write(os.path.join(out_dir, name), data)
+    write_manifest(out_dir, manifest)
+    keep = {e.get(k) for e in manifest['waypoints'] for k in ('file', 'initial_file')}
+    for name in os.listdir(out_dir):
+        if name.startswith('waypoint_') and name.endswith('.npz') and name not in keep:
+            try:
+                os.unlink(os.path.join(out_dir, name))
+            except OSError:
+                pass
 
 
 def _penalised(costs):

@@ -1,10 +1,11 @@
-"""A trained policy directory: ``manifest.json`` plus one ``waypoint_<id>.npz`` each.
+"""A trained policy directory: ``manifest.json`` plus ``waypoint_<id>-<sha>.npz`` files.
 
 Every file is written atomically (temporary file in the same directory, then
-``os.replace``), the npz files first and the manifest last, so an interrupted write
-leaves the previous directory intact. The manifest records each npz file's sha256;
-:meth:`PolicySet.load` refuses a file whose hash differs, a manifest whose workspace
-does not hash to what it says, or arrays that do not fit together.
+``os.replace``), the npz files first and the manifest last, and policy files are named
+by their content, so an interrupted write leaves the previous directory intact. The
+manifest records each npz file's sha256; :meth:`PolicySet.load` refuses a file whose
+hash differs, a manifest whose workspace does not hash to what it says, or arrays that
+do not fit together.
 """
 
 import hashlib
@@ -18,7 +19,7 @@ import numpy as np
 from ahpf_nav_ros.core.costs import matrix_from_json
 from ahpf_nav_ros.core.errors import PolicyError, WorkspaceError
 from ahpf_nav_ros.core.policy import FatasPolicy
-from ahpf_nav_ros.core.workspace import Workspace, as_points
+from ahpf_nav_ros.core.workspace import LEGACY_CORNERS, Workspace, as_points
 
 #: Written by this version. 2 adds failed waypoints (``status: failed``) and the speed law;
 #: version 1 directories (every waypoint trained) still load.
@@ -29,9 +30,14 @@ MANIFEST = 'manifest.json'
 FAILED = 'failed'
 
 
-def waypoint_file(wid, initial=False):
-    """File name of a waypoint's final (or initial) policy."""
-    return f'waypoint_{wid}_initial.npz' if initial else f'waypoint_{wid}.npz'
+def waypoint_file(wid, initial=False, digest=None):
+    """File name of a waypoint's final (or initial) policy.
+
+    With ``digest`` (the file's sha256) the name carries its first 12 hex digits, so a
+    new version never overwrites the file a current manifest names.
+    """
+    tag = f'-{digest[:12]}' if digest else ''
+    return f'waypoint_{wid}_initial{tag}.npz' if initial else f'waypoint_{wid}{tag}.npz'
 
 
 def atomic_write(path, data):
@@ -234,7 +240,11 @@ class PolicySet:
         directory = os.fspath(directory)
         manifest = read_manifest(directory)
         try:
-            workspace = Workspace.from_dict(manifest['workspace'])
+            data = manifest['workspace']
+            # written before corner_radius existed: absent keys meant the old defaults
+            legacy = LEGACY_CORNERS if isinstance(data, dict) and \
+                'corner_radius' not in data else None
+            workspace = Workspace.from_dict(data, defaults=legacy)
         except KeyError:
             raise PolicyError(f'{directory}: the manifest has no workspace') from None
         except WorkspaceError as exc:
@@ -257,7 +267,5 @@ class PolicySet:
             policy = load_policy_file(os.path.join(directory, str(entry.get('file'))),
                                       entry.get('sha256'))
             policies[wid] = policy
-        sizes = {len(p.basis) for p in policies.values()}
-        if len(sizes) > 1:
-            raise PolicyError(f'{directory}: the waypoint policies use different bases')
+        # every waypoint has its own basis (refined where its safety needed it)
         return cls(workspace, policies, manifest, failed)

@@ -1,0 +1,229 @@
+"""Where waypoints train: in this process, in local worker processes, or on Dask.
+
+Every runner takes the same job list (one picklable payload per waypoint) and returns the
+same outcomes, so a run gives identical policy files wherever it ran: training is
+deterministic for a workspace, settings and seed (the rollouts' threads integrate
+independent trajectories; BLAS runs single-threaded).
+
+Workers report progress as small event dicts (see :func:`emit`); a thread of the calling
+process passes them on to its ``log`` and ``progress`` callbacks as they arrive.
+
+* :class:`InProcessRunner`: one waypoint after another, here.
+* :class:`ProcessRunner`: a ``ProcessPoolExecutor`` of ``jobs`` processes on this
+  machine, events through a ``multiprocessing`` queue.
+* :class:`DaskRunner`: a Dask ``distributed`` cluster, either a running scheduler
+  (``address``) or a ``LocalCluster`` it starts; one task per waypoint, retried
+  (``retries``) when its worker dies, events through a ``distributed.Queue``. Each
+  task runs its kernels on one thread: a worker runs as many tasks at once as it has
+  threads, so one worker process per core (``--nworkers <cores> --nthreads 1``) uses a
+  machine fully.
+"""
+
+import multiprocessing
+import queue
+import threading
+import time
+import uuid
+
+#: A worker's event channel, set while a job runs (None: events go nowhere).
+_CHANNEL = None
+
+
+def emit(event):
+    """Send a progress event (a small JSON-serialisable dict) from a running job."""
+    if _CHANNEL is not None:
+        _CHANNEL.put(event)
+
+
+def run_payload(payload, channel=None):
+    """Run one job payload ``{'fn': callable, 'args': tuple, 'threads': int}``.
+
+    Sets the compiled kernels' thread count (several jobs per machine must not each
+    take every core) and the event channel, then calls ``fn(*args)``.
+    """
+    global _CHANNEL
+    threads = payload.get('threads')
+    if threads:
+        import numba
+
+        numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+    _CHANNEL = channel
+    try:
+        return payload['fn'](*payload['args'])
+    finally:
+        _CHANNEL = None
+
+
+class _Pump:
+    """Forward events from a queue to a callback in a daemon thread until stopped."""
+
+    def __init__(self, source, sink, get):
+        self._source = source
+        self._sink = sink
+        self._get = get
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while True:
+            try:
+                event = self._get(self._source, 0.1)
+            except Exception:  # noqa: BLE001 - empty, timed out or closed: poll again
+                if self._stop.is_set():
+                    return
+                continue
+            self._sink(event)
+
+    def stop(self):
+        """Deliver what is still queued, then stop the thread."""
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+
+def _local_get(source, timeout):
+    return source.get(timeout=timeout)
+
+
+class InProcessRunner:
+    """Run the jobs here, one after another."""
+
+    name = 'in-process'
+
+    def run(self, payloads, on_event, on_result):
+        """Run every payload; ``on_result(key, outcome)`` as each finishes."""
+        channel = queue.Queue()
+        pump = _Pump(channel, on_event, _local_get)
+        try:
+            for key, payload in payloads:
+                on_result(key, run_payload(payload, channel))
+        finally:
+            pump.stop()
+
+
+def _process_job(payload, channel):
+    return run_payload(payload, channel)
+
+
+class ProcessRunner:
+    """Run the jobs in ``jobs`` local worker processes."""
+
+    def __init__(self, jobs):
+        self.jobs = int(jobs)
+        self.name = f'{self.jobs} local processes'
+
+    def run(self, payloads, on_event, on_result):
+        """Run every payload; ``on_result(key, outcome)`` as each finishes."""
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        # fork (the Linux default): spawn would re-import the caller's main module, which
+        # breaks scripts without an ``if __name__ == '__main__'`` guard. Numba's default
+        # (workqueue) threading layer is fork-safe.
+        context = multiprocessing.get_context('fork')
+        with context.Manager() as manager:
+            channel = manager.Queue()
+            pump = _Pump(channel, on_event, _local_get)
+            try:
+                with ProcessPoolExecutor(max_workers=self.jobs, mp_context=context) as pool:
+                    futures = {pool.submit(_process_job, payload, channel): key
+                               for key, payload in payloads}
+                    for future in as_completed(futures):
+                        on_result(futures[future], future.result())
+            finally:
+                pump.stop()
+
+
+def _dask_get(source, timeout):
+    return source.get(timeout=timeout)
+
+
+def _dask_job(payload, queue_name):
+    from distributed import Queue
+
+    return run_payload(payload, Queue(queue_name))
+
+
+class DaskRunner:
+    """Run the jobs as tasks on a Dask ``distributed`` cluster.
+
+    Parameters
+    ----------
+    address : str, optional
+        A running scheduler (``tcp://host:8786``); None starts a ``LocalCluster`` of
+        ``workers`` single-threaded worker processes for the run.
+    workers : int
+        Workers of the local cluster.
+    retries : int
+        How often a task whose worker died is run again elsewhere.
+    log : callable
+        Receives the dashboard address and cluster size.
+    """
+
+    def __init__(self, address=None, workers=2, retries=2, log=print):
+        self.address = address
+        self.workers = int(workers)
+        self.retries = int(retries)
+        self.log = log
+        self.name = f'Dask scheduler {address}' if address else \
+            f'Dask LocalCluster of {self.workers} workers'
+
+    def run(self, payloads, on_event, on_result):
+        """Run every payload; ``on_result(key, outcome)`` as each finishes."""
+        from distributed import Client, LocalCluster, Queue, as_completed
+
+        cluster = None
+        if self.address:
+            client = Client(self.address, timeout='30s')
+        else:
+            cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
+                                   processes=True, dashboard_address=':0')
+            client = Client(cluster)
+        try:
+            self.log(f'Dask: {len(client.scheduler_info().get("workers", {}))} workers, '
+                     f'dashboard {client.dashboard_link}')
+            # A worker runs as many tasks at once as it has threads, so every task
+            # keeps to one: start workers with --nthreads 1 --nworkers <cores>.
+            threads = 1
+            queue_name = f'ahpf-progress-{uuid.uuid4().hex}'
+            channel = Queue(queue_name, client=client)
+            pump = _Pump(channel, on_event, _dask_get)
+            try:
+                futures = {}
+                for key, payload in payloads:
+                    payload = dict(payload, threads=payload.get('threads') or threads)
+                    future = client.submit(_dask_job, payload, queue_name, pure=False,
+                                           retries=self.retries, key=f'waypoint-{key}-'
+                                           f'{uuid.uuid4().hex[:8]}')
+                    futures[future] = key
+                for future in as_completed(futures):
+                    on_result(futures[future], future.result())
+            finally:
+                # let the last events arrive before the queue goes away
+                time.sleep(0.2)
+                pump.stop()
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+
+
+def make_runner(jobs=1, scheduler=None, dask_local=False, log=print):
+    """The runner for ``--jobs`` / ``--scheduler``.
+
+    Parameters
+    ----------
+    jobs : int
+        Waypoints in parallel on this machine.
+    scheduler : str, optional
+        Address of a running Dask scheduler: run there instead.
+    dask_local : bool
+        With ``jobs > 1``, a Dask LocalCluster instead of a process pool.
+    log : callable
+    """
+    if scheduler:
+        return DaskRunner(scheduler, log=log)
+    if jobs > 1 and dask_local:
+        return DaskRunner(None, workers=jobs, log=log)
+    if jobs > 1:
+        return ProcessRunner(jobs)
+    return InProcessRunner()
