@@ -1,0 +1,138 @@
+"""Training on a real Dask cluster: a scheduler and two worker processes on localhost.
+
+The same seed gives the same policy files as a local run; a worker killed while it
+trains a waypoint is replaced by the other one and the run still completes with the
+same files; the policy directory is never half-written.
+"""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from ahpf_nav_ros.core.policy_set import MANIFEST
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PAPER_YAML = os.path.join(ROOT, 'config', 'paper_workspace.yaml')
+
+
+def free_port():
+    with socket.socket() as sock:
+        sock.bind(('127.0.0.1', 0))
+        return sock.getsockname()[1]
+
+
+def wait_for_workers(address, count, timeout=120):
+    from distributed import Client
+
+    with Client(address, timeout='60s') as client:
+        client.wait_for_workers(count, timeout=timeout)
+        return {info['name']: addr for addr, info in client.scheduler_info()['workers'].items()}
+
+
+@pytest.fixture
+def cluster(tmp_path):
+    """``(address, worker processes)`` of a scheduler and two single-threaded workers."""
+    port = free_port()
+    address = f'tcp://127.0.0.1:{port}'
+    env = dict(os.environ, PYTHONPATH=ROOT, DASK_DISTRIBUTED__WORKER__DAEMON='False')
+    logs = open(tmp_path / 'cluster.log', 'w')
+    procs = [subprocess.Popen([sys.executable, '-m', 'distributed.cli.dask_scheduler',
+                               '--host', '127.0.0.1', '--port', str(port),
+                               '--dashboard-address', ':0'], env=env, stdout=logs,
+                              stderr=subprocess.STDOUT)]
+    workers = []
+    for i in range(2):
+        workers.append(subprocess.Popen(
+            [sys.executable, '-m', 'distributed.cli.dask_worker', address, '--nthreads', '1',
+             '--nworkers', '1', '--no-nanny', '--name', f'w{i}', '--dashboard-address', ':0',
+             '--local-directory', str(tmp_path / f'w{i}')], env=env, stdout=logs,
+            stderr=subprocess.STDOUT))
+    procs += workers
+    try:
+        wait_for_workers(address, 2)
+        yield address, workers
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        for proc in procs:
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        logs.close()
+
+
+def train(args, env=None):
+    return subprocess.Popen([sys.executable, '-m', 'ahpf_nav_ros.cli.train', PAPER_YAML,
+                             '--no-progress', *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True,
+                            env=dict(os.environ, PYTHONPATH=ROOT, **(env or {})))
+
+
+def files_of(directory):
+    manifest = json.loads((directory / MANIFEST).read_text())
+    return {e['id']: (e['file'], e['sha256'], e['initial_file'], e['initial_sha256'])
+            for e in manifest['waypoints']}, manifest
+
+
+METHOD = ['--method', 'qp']
+
+
+@pytest.fixture(scope='module')
+def local_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp('local') / 'p'
+    proc = train(['--out', str(out), *METHOD])
+    text, _ = proc.communicate(timeout=900)
+    assert proc.returncode == 0, text
+    return files_of(out)
+
+
+def test_dask_run_writes_the_same_files_as_a_local_run(cluster, local_run, tmp_path):
+    address, _ = cluster
+    out = tmp_path / 'dask'
+    proc = train(['--out', str(out), '--scheduler', address, *METHOD])
+    text, _ = proc.communicate(timeout=900)
+    assert proc.returncode == 0, text
+    assert 'dashboard http' in text and 'Dask: 2 workers' in text
+    files, manifest = files_of(out)
+    assert files == local_run[0]
+    assert manifest['atsp'] == local_run[1]['atsp']
+
+
+def test_a_worker_killed_mid_run_is_replaced(cluster, local_run, tmp_path):
+    from distributed import Client
+
+    address, workers = cluster
+    out = tmp_path / 'killed'
+    proc = train(['--out', str(out), '--scheduler', address, *METHOD])
+    victim = None
+    with Client(address, timeout='30s') as client:
+        names = {info['name']: addr
+                 for addr, info in client.scheduler_info()['workers'].items()}
+        deadline = time.monotonic() + 300
+        while victim is None and time.monotonic() < deadline and proc.poll() is None:
+            busy = client.processing()
+            for i, worker in enumerate(workers):
+                addr = names.get(f'w{i}')
+                if addr and any(key.startswith('waypoint-') for key in busy.get(addr, ())):
+                    time.sleep(1.0)        # well inside the waypoint's training
+                    victim = worker
+                    break
+            time.sleep(0.2)
+        assert victim is not None, 'no worker was seen training a waypoint'
+        victim.send_signal(signal.SIGKILL)
+        victim.wait(timeout=30)
+        # the half-done run has not touched the policy directory
+        assert not (out / MANIFEST).exists()
+    text, _ = proc.communicate(timeout=900)
+    assert proc.returncode == 0, text
+    files, _ = files_of(out)
+    assert files == local_run[0]
+    assert sum(1 for w in workers if w.poll() is None) == 1
