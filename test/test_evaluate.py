@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from ahpf_nav_ros.cli import evaluate
-from ahpf_nav_ros.evaluation import report, tables
+from ahpf_nav_ros.evaluation import baselines, cycles, paper, provenance, results
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FAST = ['--rrt-trials', '2', '--rrt-vertices', '150', '--vstar-resolution', '0.05',
@@ -113,7 +113,7 @@ def test_printed_cost_tables_equal_the_manifest(evaluated):
         assert a == f'{initial[i, j]:.3f}' and b == f'{final[i, j]:.3f}'
     rows = parse_transition_rows(block)
     assert len(rows) == 12
-    for (i, j) in tables.off_diagonal(len(ids)):
+    for (i, j) in cycles.off_diagonal(len(ids)):
         row = rows[f'{ids[i]}->{ids[j]}']
         assert row[0] == f'{initial[i, j]:.3f}' and row[1] == f'{final[i, j]:.3f}'
     # the paper's own Table I beside ours
@@ -137,7 +137,7 @@ def test_ratios_are_cost_over_v_star(evaluated):
             finite = ratio[off][np.isfinite(ratio[off])]
             assert s['ratios'][kind]['mean'] == pytest.approx(finite.mean(), rel=1e-12)
             assert s['ratios'][kind]['worst'] == pytest.approx(finite.max(), rel=1e-12)
-            for i, j in tables.off_diagonal(4):
+            for i, j in cycles.off_diagonal(4):
                 printed = rows[f'{ids[i]}->{ids[j]}']
                 assert printed[2] == f'{v[i, j]:.3f}'
                 assert printed[column + (1 if kind == 'rrt' else 0)] == f'{ratio[i, j]:.3f}'
@@ -209,7 +209,7 @@ def test_atsp_cycle_and_open_path(evaluated):
     assert s['atsp']['final']['cycle'] == best_row['cycle']
     assert s['atsp']['final']['cost'] == pytest.approx(best_row['sums']['final'], rel=1e-12)
     manifest_atsp = evaluated.manifest['atsp']
-    assert tables.canonical_cycle(manifest_atsp['cycle'], ids[0]) == \
+    assert cycles.canonical_cycle(manifest_atsp['cycle'], ids[0]) == \
         tuple(s['atsp']['final']['cycle'])
     brute = min(sum(final[a, b] for a, b in zip(p, p[1:]))
                 for p in itertools.permutations(range(4)))
@@ -227,9 +227,8 @@ def test_disturbed_goals_and_costs(evaluated, paper_workspace):
     initial = matrix(s['costs']['initial'])
     # recompute 2 -> 3 (the hardest) with waypoint 3's initial policy from its npz file
     entry = next(e for e in evaluated.manifest['waypoints'] if e['id'] == 3)
-    policy = report.load_initial_policies(str(evaluated.dir),
-                                          {'waypoints': [entry]})[3]
-    config, _ = report.training_config(str(evaluated.dir), evaluated.manifest)
+    policy = results.load_initial_policies(str(evaluated.dir), {'waypoints': [entry]})[3]
+    config, _ = results.training_config(str(evaluated.dir), evaluated.manifest)
     res = rollout_policy(policy, paper_workspace, [PAPER_DISTURBED_GOALS[2]],
                          PAPER_DISTURBED_GOALS[3], config)
     assert initial[1, 2] == pytest.approx(res.cost[0], rel=1e-12)
@@ -247,7 +246,7 @@ def test_rrt_statistics(evaluated):
                             for row in rrt['trial_costs']], dtype=float)
     assert trial_costs.shape == (4, 4, 2)
     mean = matrix(rrt['mean'])
-    for i, j in tables.off_diagonal(4):
+    for i, j in cycles.off_diagonal(4):
         c = trial_costs[i, j]
         c = c[np.isfinite(c)]
         assert c.size, 'an RRT* run should find a path on this map'
@@ -265,7 +264,7 @@ def test_json_has_every_number_and_no_nan(evaluated):
         raise AssertionError(f'non-standard JSON constant {name}')
 
     data = json.loads(text, parse_constant=refuse)
-    assert data['schema'] == report.SCHEMA
+    assert data['schema'] == results.SCHEMA
     assert data['method'] == 'initial' and data['paper_workspace'] is True
     tc = evaluated.manifest['transition_costs']
     assert data['sets']['centres']['costs']['initial'] == tc['initial']
@@ -392,7 +391,7 @@ def test_other_workspace_random_disturbed_goals_no_paper_numbers(tmp_path):
     data = json.loads((tmp_path / 'e.json').read_text())
     assert data['paper_workspace'] is False and data['sets']['centres']['paper'] is None
     points = {int(k): v for k, v in data['sets']['disturbed']['points'].items()}
-    again, _ = report.disturbed_points(ws, 11)
+    again, _ = results.disturbed_points(ws, 11)
     for wp in ws.waypoints:
         assert wp.contains(points[wp.id]) and ws.contains(points[wp.id])
         assert not np.allclose(points[wp.id], wp.center)
@@ -407,15 +406,15 @@ def test_other_workspace_random_disturbed_goals_no_paper_numbers(tmp_path):
 def test_paper_reference_data_is_self_consistent():
     """The hard-coded cycle tables agree with the hard-coded matrices (paper rounding)."""
     for name in ('centres', 'disturbed'):
-        ref = tables.PAPER[name]
+        ref = paper.PAPER[name]
         for printed, ini, fin, dec, rrt in ref['cycles']:
             idx = [w - 1 for w in printed]
-            assert tables.cycle_sum(ref['initial'], idx) == pytest.approx(ini, abs=0.035)
-            assert tables.cycle_sum(ref['final'], idx) == pytest.approx(fin, abs=0.035)
-            assert tables.cycle_sum(ref['rrt_mean'], idx) == pytest.approx(rrt, abs=0.035)
-            assert tables.decrease_pct(ini, fin) == pytest.approx(dec, abs=0.005)
-    assert tables.decrease_pct(80.57, 50.37) == pytest.approx(37.48, abs=0.005)
-    assert math.isnan(tables.decrease_pct(0.0, 1.0))
+            assert cycles.cycle_sum(ref['initial'], idx) == pytest.approx(ini, abs=0.035)
+            assert cycles.cycle_sum(ref['final'], idx) == pytest.approx(fin, abs=0.035)
+            assert cycles.cycle_sum(ref['rrt_mean'], idx) == pytest.approx(rrt, abs=0.035)
+            assert cycles.decrease_pct(ini, fin) == pytest.approx(dec, abs=0.005)
+    assert cycles.decrease_pct(80.57, 50.37) == pytest.approx(37.48, abs=0.005)
+    assert math.isnan(cycles.decrease_pct(0.0, 1.0))
 
 
 def test_git_description_ignores_generated_docs(tmp_path):
@@ -429,21 +428,21 @@ def test_git_description_ignores_generated_docs(tmp_path):
     git('init', '-q')
     git('add', '.')
     git('commit', '-qm', 'first')
-    commit = report.git_description(str(tmp_path))
+    commit = provenance.git_description(str(tmp_path))
     assert commit and not commit.endswith('-dirty')
     (tmp_path / 'docs' / 'results.md').write_text('regenerated\n')
     (tmp_path / 'docs' / 'results.md').unlink()
-    assert report.git_description(str(tmp_path)) == commit
+    assert provenance.git_description(str(tmp_path)) == commit
     (tmp_path / 'code.py').write_text('x = 2\n')
-    assert report.git_description(str(tmp_path)) == commit + '-dirty'
-    assert report.git_description(str(tmp_path / 'docs')) == commit + '-dirty'
+    assert provenance.git_description(str(tmp_path)) == commit + '-dirty'
+    assert provenance.git_description(str(tmp_path / 'docs')) == commit + '-dirty'
 
 
 def test_rrt_defaults_are_the_paper_protocol():
     from ahpf_nav_ros.evaluation import rrt_star
 
-    assert report.RRT_TRIALS == rrt_star.PAPER_TRIALS == 50
-    assert report.RRT_VERTICES == rrt_star.PAPER_VERTICES == 700
+    assert baselines.RRT_TRIALS == rrt_star.PAPER_TRIALS == 50
+    assert baselines.RRT_VERTICES == rrt_star.PAPER_VERTICES == 700
 
 
 def test_cycle_table_beyond_five_waypoints_lists_atsp_and_file_order():
@@ -454,7 +453,7 @@ def test_cycle_table_beyond_five_waypoints_lists_atsp_and_file_order():
     np.fill_diagonal(final, np.nan)
     initial = final * rng.uniform(1.1, 2.0, (n, n))
     final[0, 1] = np.nan                       # a failed transition on the file-order cycle
-    table = tables.cycle_table(ids, {'initial': initial, 'final': final})
+    table = cycles.cycle_table(ids, {'initial': initial, 'final': final})
     assert table['kind'] == 'selected'
     labels = [r['label'] for r in table['rows']]
     assert labels[0] == 'ATSP best (final costs)' and labels[-1] == 'file order'
@@ -466,7 +465,7 @@ def test_cycle_table_beyond_five_waypoints_lists_atsp_and_file_order():
     file_order = table['rows'][-1]
     assert file_order['cycle'] == ids and math.isnan(file_order['sums']['final'])
     assert math.isnan(file_order['decrease_pct'])
-    stats = tables.ratio_stats(ids, final, initial)
+    stats = cycles.ratio_stats(ids, final, initial)
     assert stats['failed'] == 1 and stats['n'] == n * (n - 1) - 1
     assert stats['worst'] < 1.0
 

@@ -20,8 +20,9 @@ import shlex
 import sys
 
 from ahpf_nav_ros.core.errors import PolicyError
-from ahpf_nav_ros.evaluation import report, tables
-from ahpf_nav_ros.evaluation.report import RRT_TRIALS, RRT_VERTICES
+from ahpf_nav_ros.evaluation import markdown, text
+from ahpf_nav_ros.evaluation.baselines import RRT_TRIALS, RRT_VERTICES
+from ahpf_nav_ros.evaluation.results import evaluate_directory, write_json
 
 
 def _positive_int(text):
@@ -101,7 +102,7 @@ def main(argv=None):
         print('evaluate_policies: --append-report needs --report FILE.md', file=sys.stderr)
         return 2
     try:
-        evaluation = report.evaluate_directory(
+        evaluation = evaluate_directory(
             args.directory, rrt=not args.no_rrt, rrt_trials=args.rrt_trials,
             rrt_vertices=args.rrt_vertices, rrt_range=args.rrt_range, seed=args.seed,
             vstar_resolution=args.vstar_resolution, vstar_shifts=args.vstar_shifts,
@@ -120,7 +121,7 @@ def main(argv=None):
         f'{results["method"]} --seed {results["training_seed"]} --jobs '
         f'{results["training"]["jobs"]}   # CONFIG: the workspace file')
     results['commands'] = [train, shlex.join(['evaluate_policies'] + argv_list)]
-    print(tables.results_text(results), flush=True)
+    print(text.results_text(results), flush=True)
     try:
         if args.plots:
             # matplotlib is imported only here, and only with the Agg backend
@@ -133,10 +134,10 @@ def main(argv=None):
             for note in notes:
                 print(f'note: {note}')
         if args.json:
-            report.write_json(results, args.json)
+            write_json(results, args.json)
             print(f'results: {args.json}')
         if args.report:
-            report.write_report(results, args.report, append=args.append_report)
+            markdown.write_report(results, args.report, append=args.append_report)
             print(f'report: {args.report}')
     except OSError as exc:
         print(f'evaluate_policies: cannot write output: {exc}', file=sys.stderr)
