@@ -9,11 +9,19 @@
 * :func:`node_process`: a node started as a separate process (``python -m``), logs to a
   file, stopped with SIGINT and waited for (:class:`ahpf_nav_ros.ros.processes.NodeProcess`).
 * :func:`trained_policy_dir`: the paper workspace trained once per session with the fast
-  ``initial`` method.
+  ``initial`` method; :func:`optimised_policy_dir`: the same through the optimiser
+  (``method='qp'``, one policy iteration), the policies users deploy;
+  :func:`fail_waypoint`: a copy of a directory in which one waypoint failed training.
+* :class:`SimClock`: simulated time on ``/clock`` for nodes with ``use_sim_time``, so
+  that staleness and timers depend on the time the test sets, never on how fast this
+  machine runs (a late DDS sample or a starved thread cannot make a pose stale).
+* :class:`RosoutLog`: the log lines of every node, from ``/rosout``.
 """
 
 import fcntl
+import json
 import os
+import shutil
 import threading
 import time
 
@@ -179,6 +187,66 @@ class RosHarness:
         self.context.try_shutdown()
 
 
+class SimClock:
+    """Simulated time published on ``/clock`` by the probe node.
+
+    Parameters
+    ----------
+    harness : RosHarness
+    start : float
+        First time, seconds.
+    """
+
+    def __init__(self, harness, start=100.0):
+        from rosgraph_msgs.msg import Clock
+
+        self._msg_type = Clock
+        self.harness = harness
+        self.now = start
+        self.pub = harness.node.create_publisher(Clock, '/clock', 10)
+
+    def set(self, t, nodes=()):
+        """Publish time ``t`` (seconds); wait until every in-process node in ``nodes`` has it."""
+        from ahpf_nav_ros.ros import conversions
+
+        self.now = t
+        msg = self._msg_type(clock=conversions.seconds_to_time(t))
+
+        def seen():
+            self.pub.publish(msg)
+            return all(abs(n.get_clock().now().nanoseconds * 1e-9 - t) < 1e-6 for n in nodes)
+        assert wait_until(seen, interval=0.02), f'nodes did not receive /clock {t}'
+
+    def advance(self, dt, nodes=()):
+        self.set(self.now + dt, nodes)
+
+    def stamp(self, age=0.0):
+        from ahpf_nav_ros.ros import conversions
+
+        return conversions.seconds_to_time(self.now - age)
+
+
+class RosoutLog:
+    """Log lines of every node on this domain, from ``/rosout``."""
+
+    def __init__(self, harness):
+        from rcl_interfaces.msg import Log
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.collector = harness.collect(Log, '/rosout', qos)
+
+    def lines(self, node_name=None):
+        return [m.msg for m in self.collector.snapshot()
+                if node_name is None or m.name.endswith(node_name)]
+
+    def wait_for(self, text, timeout=WAIT_S):
+        """The first line containing ``text``, as a string (None on timeout)."""
+        msg = self.collector.wait_for(lambda m: text in m.msg, timeout=timeout)[1]
+        return None if msg is None else msg.msg
+
+
 def node_process(module, domain_id, log_path, params=None, args=()):
     """Start ``python -m module`` on ``domain_id``; see :class:`NodeProcess`."""
     return NodeProcess(module, ros_env(domain_id), str(log_path), params, args)
@@ -206,6 +274,69 @@ def trained_policy_dir(tmp_path_factory):
         train_workspace(ws, str(out), config=config, log=lambda message: None)
         _trained['dir'] = str(out)
     return _trained['dir']
+
+
+@pytest.fixture(scope='session')
+def optimised_policy_dir(tmp_path_factory):
+    """The paper workspace through the optimiser (``method='qp'``, one iteration).
+
+    One policy iteration is what the tests need: the fields are the optimiser's output,
+    as deployed, and at least one waypoint's final policy differs from its initial one
+    (checked here). Trained once per session, two jobs.
+    """
+    if 'qp' not in _trained:
+        import dataclasses
+
+        from ahpf_nav_ros.core.pipeline import train_workspace
+        from ahpf_nav_ros.core.workspace import Workspace
+
+        ws = Workspace.from_yaml(PAPER_WORKSPACE)
+        config = dataclasses.replace(ws.training_config, method='qp', iterations=1)
+        out = tmp_path_factory.mktemp('ros_policy_qp')
+        train_workspace(ws, str(out), config=config, jobs=2, log=lambda message: None)
+        with open(os.path.join(out, 'manifest.json')) as f:
+            manifest = json.load(f)
+        assert manifest['method'] == 'qp'
+        assert any(e['sha256'] != e['initial_sha256'] for e in manifest['waypoints'])
+        _trained['qp'] = str(out)
+    return _trained['qp']
+
+
+def fail_waypoint(src, dst, wid, error='safety rows infeasible (fabricated by the test)',
+                  null_legs=()):
+    """Copy a policy directory, marking waypoint ``wid`` as failed in training.
+
+    As ``train_policies`` records it: the manifest entry keeps only ``id``, ``status:
+    failed`` and ``error``, the npz files go, and the transition costs into and out of
+    the waypoint are null. ``null_legs``: further ``(a, b)`` transitions set to null in
+    both cost matrices (transitions that did not converge).
+
+    Returns
+    -------
+    str
+        ``dst``.
+    """
+    shutil.copytree(src, dst)
+    path = os.path.join(dst, 'manifest.json')
+    with open(path) as f:
+        manifest = json.load(f)
+    entry = next(e for e in manifest['waypoints'] if e['id'] == wid)
+    for key in ('file', 'sha256', 'initial_file', 'initial_sha256'):
+        name = entry.pop(key)
+        if key.endswith('file') and os.path.exists(os.path.join(dst, name)):
+            os.unlink(os.path.join(dst, name))
+    entry.update(status='failed', error=error)
+    table = manifest['transition_costs']
+    k = table['ids'].index(wid)
+    for kind in ('initial', 'final'):
+        m = table[kind]
+        for i in range(len(m)):
+            m[i][k] = m[k][i] = None
+        for a, b in null_legs:
+            m[table['ids'].index(a)][table['ids'].index(b)] = None
+    with open(path, 'w') as f:
+        json.dump(manifest, f)
+    return str(dst)
 
 
 @pytest.fixture(scope='module')

@@ -3,13 +3,15 @@
 import math
 
 from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
 
 from ahpf_nav_ros.ros import conversions as cv
 from ahpf_nav_ros.ros.mission_node import plan_mission
-from ahpf_nav_ros.ros.odometry import NON_FINITE, OdometryInput, OK, WRONG_FRAME
+from ahpf_nav_ros.ros import localisation as loc
+from ahpf_nav_ros.ros.localisation import Localisation, NON_FINITE, OK, WRONG_FRAME
 from ahpf_nav_ros.ros.planner_node import predict_path
 from ahpf_nav_ros.ros.sim_node import integrate_body_twist
 
@@ -103,20 +105,102 @@ def _odom(x, y, yaw, frame='odom', stamp=None):
 
 
 def test_odometry_input_frames_offset_and_age():
-    odom = OdometryInput('odom', (1.0, 0.0, math.pi / 2))
-    assert odom.update(_odom(1.0, 0.0, 0.0, frame='world'), now=10.0) == WRONG_FRAME
+    odom = Localisation(loc.ODOM, 'odom', 'map', (1.0, 0.0, math.pi / 2))
+    assert odom.update_odometry(_odom(1.0, 0.0, 0.0, frame='world'), now=10.0) == WRONG_FRAME
     assert odom.pose is None
-    assert odom.update(_odom(1.0, 0.0, 0.0, stamp=9.5), now=10.0) == OK
+    assert odom.update_odometry(_odom(1.0, 0.0, 0.0, stamp=9.5), now=10.0) == OK
     np.testing.assert_allclose(odom.pose, [1.0, 1.0, math.pi / 2], atol=1e-12)
     # Age counts from the older of stamp and receipt.
     assert odom.age(10.0) == pytest.approx(0.5)
-    assert odom.fresh_pose(10.0, 0.4) is None
-    assert odom.fresh_pose(10.0, 0.6) is not None
+    assert odom.fresh_pose(10.0, 0.4)[0] is None
+    assert 'odometry is 0.50 s old' in odom.fresh_pose(10.0, 0.4)[1]
+    assert odom.fresh_pose(10.0, 0.6)[0] is not None
     # A stamp from a clock ahead: receipt time rules.
-    odom.update(_odom(1.0, 0.0, 0.0, stamp=50.0), now=11.0)
+    odom.update_odometry(_odom(1.0, 0.0, 0.0, stamp=50.0), now=11.0)
     assert odom.age(12.0) == pytest.approx(1.0)
-    assert odom.update(_odom(math.nan, 0.0, 0.0, stamp=11.0), now=11.0) == NON_FINITE
+    assert odom.update_odometry(_odom(math.nan, 0.0, 0.0, stamp=11.0), now=11.0) == NON_FINITE
     assert odom.pose is None and odom.age(11.0) == math.inf
+
+
+def _fix(x, y, yaw, stamp, frame='map'):
+    msg = PoseWithCovarianceStamped()
+    msg.header.frame_id = frame
+    msg.header.stamp = cv.seconds_to_time(stamp)
+    msg.pose.pose.position.x = x
+    msg.pose.pose.position.y = y
+    msg.pose.pose.orientation = cv.quaternion_from_yaw(yaw)
+    return msg
+
+
+def test_invert_se2():
+    a = np.array([1.0, -2.0, 0.7])
+    np.testing.assert_allclose(cv.compose_se2(a, cv.invert_se2(a)), 0.0, atol=1e-12)
+    np.testing.assert_allclose(cv.compose_se2(cv.invert_se2(a), a), 0.0, atol=1e-12)
+
+
+def test_amcl_pose_corrects_odometry_at_the_fix_stamp():
+    """map = amcl (+) odom(t_amcl)^-1 (+) odom(now), with odom(t_amcl) interpolated."""
+    state = Localisation(loc.AMCL, 'odom', 'map', amcl_max_travel=5.0)
+    # The odometry frame is the map frame turned by 0.3 rad and moved by (2, 1).
+    truth = np.array([2.0, 1.0, 0.3])
+    assert state.update_odometry(_odom(0.0, 0.0, 0.0, stamp=1.0), now=1.0) == OK
+    assert state.pose is None and state.fresh_pose(1.0, 1.0)[1] == 'no usable amcl_pose yet'
+    for t in (1.1, 1.2, 1.3):
+        state.update_odometry(_odom(t - 1.0, 0.0, 0.0, stamp=t), now=t)
+    # A fix at 1.15 s, between two odometry samples: the robot was at x = 0.15 in odom.
+    fix = cv.compose_se2(truth, (0.15, 0.0, 0.0))
+    assert state.update_fix(_fix(*fix, stamp=1.15), now=1.3) == loc.OK
+    pose, reason = state.fresh_pose(1.3, 1.0)
+    assert reason is None
+    np.testing.assert_allclose(pose, cv.compose_se2(truth, (0.3, 0.0, 0.0)), atol=1e-12)
+    # Odometry goes on, the correction stays.
+    state.update_odometry(_odom(0.3, 0.5, 0.2, stamp=1.4), now=1.4)
+    np.testing.assert_allclose(state.pose, cv.compose_se2(truth, (0.3, 0.5, 0.2)),
+                               atol=1e-12)
+    # Rejected fixes: wrong frame, older than the buffer, newer than the odometry (kept).
+    assert state.update_fix(_fix(*fix, stamp=1.2, frame='odom'), now=1.4) == WRONG_FRAME
+    assert state.update_fix(_fix(*fix, stamp=0.5), now=1.4) == loc.TOO_OLD
+    assert state.update_fix(_fix(0.0, 0.0, 0.0, stamp=1.5), now=1.5) == loc.PENDING
+    state.update_odometry(_odom(0.3, 0.5, 0.2, stamp=1.6), now=1.6)
+    np.testing.assert_allclose(state.pose, [0.0, 0.0, 0.0], atol=1e-12)
+    # A lost localiser clears the correction: no pose until the next fix.
+    assert state.update_fix(_fix(math.nan, 0.0, 0.0, stamp=1.6), now=1.6) == NON_FINITE
+    assert state.fresh_pose(1.6, 1.0)[0] is None
+
+
+def test_amcl_fix_goes_stale_by_travel_and_by_age():
+    state = Localisation(loc.AMCL, 'odom', 'map', amcl_max_travel=1.0, amcl_timeout=5.0)
+    state.update_odometry(_odom(0.0, 0.0, 0.0, stamp=1.0), now=1.0)
+    state.update_odometry(_odom(0.1, 0.0, 0.0, stamp=1.1), now=1.1)
+    assert state.update_fix(_fix(0.0, 0.0, 0.0, stamp=1.0), now=1.1) == loc.OK
+    # Standing still, the fix stays good within its age limit.
+    state.update_odometry(_odom(0.1, 0.0, 0.0, stamp=5.9), now=5.9)
+    assert state.fresh_pose(5.9, 1.0)[0] is not None
+    state.update_odometry(_odom(0.1, 0.0, 0.0, stamp=6.1), now=6.1)
+    assert 'amcl_timeout_s' in state.fresh_pose(6.1, 1.0)[1]
+    # Travel: more than 1 m of odometry after the fix's stamp.
+    state = Localisation(loc.AMCL, 'odom', 'map', amcl_max_travel=1.0)
+    state.update_odometry(_odom(0.0, 0.0, 0.0, stamp=1.0), now=1.0)
+    assert state.update_fix(_fix(0.0, 0.0, 0.0, stamp=1.0), now=1.0) == loc.OK
+    for k in range(1, 12):
+        state.update_odometry(_odom(0.1 * k, 0.0, 0.0, stamp=1.0 + 0.1 * k),
+                              now=1.0 + 0.1 * k)
+        stale = state.fresh_pose(1.0 + 0.1 * k, 1.0)[0] is None
+        assert stale == (k > 10), k
+    assert 'amcl_max_travel_m' in state.fresh_pose(2.1, 1.0)[1]
+
+
+def test_odometry_buffer_trims_and_interpolates_yaw_across_pi():
+    buf = loc.OdometryBuffer(span=1.0)
+    buf.add(0.0, (0.0, 0.0, 3.0))
+    buf.add(1.0, (1.0, 0.0, -3.0))
+    pose, travel = buf.at(0.5)
+    # Halfway between 3.0 and -3.0 the short way round is pi, not 0.
+    assert abs(abs(pose[2]) - math.pi) < 1e-9 and travel == pytest.approx(0.5)
+    assert not buf.add(0.5, (0.0, 0.0, 0.0))            # out of order: ignored
+    for k in range(2, 300):
+        buf.add(k * 0.01 + 1.0, (1.0, 0.0, 0.0))
+    assert buf.at(0.0) is None and len(buf) < 200
 
 
 def test_integrate_body_twist_exact_arcs():

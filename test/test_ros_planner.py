@@ -2,41 +2,44 @@
 
 The planner runs in this process on an executor thread (so the test can compare with
 ``PolicySet.velocity`` directly); the probe node publishes odometry and goals and records
-what comes back. Its control timer is slowed to 0.1 Hz so that every command is the
-answer to one odometry message (the timer only acts after 10 s without odometry, which
-these tests never leave) and each command can be paired with the pose that caused it; the
-watchdog test uses a planner with a 5 Hz timer. Start-up failures run the node as a
-separate process, as ``ros2 run`` would.
+what comes back. The planners run on simulated time (``use_sim_time``, ``/clock`` from
+the probe, :class:`ros_testing.SimClock`): time stands still unless a test moves it, so
+every command is the answer to one odometry message, no timer fires behind a test's back,
+and a sample that DDS delivers late is not stale. Tests that move the clock have a domain
+of their own. Start-up failures and the shutdown stop run the node as a separate process,
+as ``ros2 run`` would.
 """
 
 import json
 import math
 import os
 import shutil
+import signal
+import threading
+import time
 
-from geometry_msgs.msg import PoseStamped, Twist
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry, Path
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool
 
 from ahpf_nav_ros.ros import conversions as cv
+from ahpf_nav_ros.ros import planner_node
 from ahpf_nav_ros.ros.planner_node import PlannerNode
-from ros_testing import (domain_id, node_process, RosHarness,  # noqa: F401
-                         trained_policy_dir, WAIT_S)
+from ahpf_nav_ros.ros.qos import LATCHED_QOS as LATCHED
+from ros_testing import (allocate_domain_id, domain_id, fail_waypoint,  # noqa: F401
+                         node_process, RosHarness, RosoutLog, SimClock, trained_policy_dir,
+                         WAIT_S)
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 MAX_LINEAR = 0.5
 MAX_ANGULAR = 1.5
 LOOKAHEAD = 0.02
 TOLERANCE = 0.05
-# 2 s, not 0.5 s: on this machine a reliable DDS sample is now and then delivered ~2 s
-# late (seen in 1-4 of 16 tests per run at 0.5 s, in the old code too); staleness itself
-# is tested with explicit ages (2 x ODOM_TIMEOUT) and by the watchdog test.
-ODOM_TIMEOUT = 2.0
+#: The default. On simulated time a sample delivered late by DDS is not stale: only the
+#: stamps and the clock the test sets count.
+ODOM_TIMEOUT = 0.5
 
 #: Free-space test poses (x, y, yaw) of the paper map, including headings far from 0.
 POSES = [(1.3, 0.6, 0.0), (4.5, 2.0, math.pi / 2), (2.0, 3.5, -2.5), (0.6, 4.4, 3.0),
@@ -56,23 +59,32 @@ def harness(domain_id):  # noqa: F811
     h.close()
 
 
-class PlannerIO:
-    """A planner in namespace ``ns`` with the probe's publishers and recorders."""
+@pytest.fixture(scope='module')
+def clock(harness):
+    return SimClock(harness)
 
-    def __init__(self, harness, ns, policy_dir, **params):
+
+class PlannerIO:
+    """A planner in namespace ``ns`` on simulated time, with the probe's publishers and
+    recorders."""
+
+    def __init__(self, harness, clock, ns, policy_dir, **params):
         values = {'policy_dir': policy_dir, 'control_rate_hz': 0.1,
                   'max_linear_speed': MAX_LINEAR, 'max_angular_speed': MAX_ANGULAR,
                   'goal_tolerance': TOLERANCE, 'odom_timeout_s': ODOM_TIMEOUT,
-                  'lookahead_offset': LOOKAHEAD}
+                  'lookahead_offset': LOOKAHEAD, 'use_sim_time': True}
         values.update(params)
         self.node = harness.add_node(PlannerNode(
             context=harness.context, namespace=ns,
             parameter_overrides=[Parameter(k, value=v) for k, v in values.items()]))
         self.harness = harness
-        self.clock = harness.node.get_clock()
+        self.clock = clock
+        clock.set(clock.now, [self.node])
+        cmd_type = TwistStamped if values.get('enable_stamped_cmd_vel') else Twist
         self.odom_pub = harness.publisher(Odometry, f'/{ns}/odom')
+        self.fix_pub = harness.publisher(PoseWithCovarianceStamped, f'/{ns}/amcl_pose')
         self.goal_pub = harness.publisher(PoseStamped, f'/{ns}/goal_pose')
-        self.cmd = harness.collect(Twist, f'/{ns}/cmd_vel')
+        self.cmd = harness.collect(cmd_type, f'/{ns}/cmd_vel')
         self.reached = harness.collect(Bool, f'/{ns}/planner_node/goal_reached', LATCHED)
         self.path = harness.collect(Path, f'/{ns}/planner_node/predicted_path', LATCHED)
         assert _wait(lambda: self.odom_pub.get_subscription_count() > 0
@@ -82,8 +94,7 @@ class PlannerIO:
     def odom(self, x, y, yaw, frame='odom', age=0.0):
         msg = Odometry()
         msg.header.frame_id = frame
-        now = self.clock.now().nanoseconds * 1e-9
-        msg.header.stamp = cv.seconds_to_time(now - age)
+        msg.header.stamp = self.clock.stamp(age)
         msg.child_frame_id = 'base_link'
         msg.pose.pose.position.x = float(x)
         msg.pose.pose.position.y = float(y)
@@ -99,7 +110,7 @@ class PlannerIO:
     def send_goal(self, x, y, frame='map'):
         """Publish a goal; wait until the planner has processed it (goal_reached False)."""
         start = self.reached.count()
-        msg = cv.pose_stamped(x, y, 0.0, frame, self.clock.now().to_msg())
+        msg = cv.pose_stamped(x, y, 0.0, frame, self.clock.stamp())
         self.goal_pub.publish(msg)
         assert self.reached.wait_for(lambda m: not m.data, start=start)[1] is not None
 
@@ -109,23 +120,30 @@ def _wait(predicate):
     return wait_until(predicate, WAIT_S)
 
 
+def _twist(cmd):
+    return cmd.twist if isinstance(cmd, TwistStamped) else cmd
+
+
 def _speed(cmd):
+    cmd = _twist(cmd)
     return math.hypot(cmd.linear.x, cmd.linear.y)
 
 
 def _is_zero(cmd):
-    return cmd is not None and cmd.linear.x == 0.0 and cmd.linear.y == 0.0 \
-        and cmd.angular.z == 0.0
+    if cmd is None:
+        return False
+    cmd = _twist(cmd)
+    return cmd.linear.x == 0.0 and cmd.linear.y == 0.0 and cmd.angular.z == 0.0
 
 
 @pytest.fixture(scope='module')
-def holo(harness, trained_policy_dir):  # noqa: F811
-    return PlannerIO(harness, 'holo', trained_policy_dir)
+def holo(harness, clock, trained_policy_dir):  # noqa: F811
+    return PlannerIO(harness, clock, 'holo', trained_policy_dir)
 
 
 @pytest.fixture(scope='module')
-def diff(harness, trained_policy_dir):  # noqa: F811
-    return PlannerIO(harness, 'diff', trained_policy_dir, drive_mode='diff_drive')
+def diff(harness, clock, trained_policy_dir):  # noqa: F811
+    return PlannerIO(harness, clock, 'diff', trained_policy_dir, drive_mode='diff_drive')
 
 
 def _centre(policy, wid):
@@ -208,7 +226,10 @@ def test_predicted_path_runs_from_the_robot_to_the_goal(holo, policy):
     start = holo.path.count()
     goal = _centre(policy, 3)
     holo.send_goal(*goal)
-    _, path = holo.path.wait_for(start=start)
+    # The path of the first goal, computed on the planner's path thread, may still come
+    # in after ``start``: wait for the one toward the second.
+    _, path = holo.path.wait_for(lambda m: np.linalg.norm(
+        cv.points_from_path(m)[-1] - goal) <= TOLERANCE, start=start)
     assert path is not None and path.header.frame_id == 'map'
     pts = cv.points_from_path(path)
     np.testing.assert_allclose(pts[0], [4.5, 1.3])
@@ -235,7 +256,7 @@ def test_rejected_goal_stops_the_robot_and_the_next_goal_is_served(holo, policy,
     _moving(holo, policy)
     start = holo.cmd.count()
     holo.goal_pub.publish(cv.pose_stamped(goal[0], goal[1], 0.0, frame,
-                                          holo.clock.now().to_msg()))
+                                          holo.clock.stamp()))
     _, stop = holo.cmd.wait_for(start=start)
     assert _is_zero(stop)
     # No goal is active now: odometry produces no command until a valid goal comes.
@@ -262,32 +283,6 @@ def test_stale_odometry_stops_the_robot(holo, policy):
     _moving(holo, policy, wid=1, pose=(1.0, 4.0, 0.0))
 
 
-def test_watchdog_stops_the_robot_when_odometry_stops(harness, trained_policy_dir,  # noqa: F811
-                                                      policy):
-    wd = PlannerIO(harness, 'wd', trained_policy_dir, control_rate_hz=5.0)
-    _driven_by_timer(wd, policy)
-    start = wd.cmd.count()
-    # No more odometry: the timer finds the pose stale and stops the robot.
-    k, stop = wd.cmd.wait_for(_is_zero, start=start)
-    assert stop is not None
-    # Once stopped it stays stopped (the timer may drive on with the last pose for up to
-    # odom_timeout_s before), and fresh odometry drives again.
-    assert wd.cmd.wait_for(lambda m: True, start=wd.cmd.count() + 1)[1] is not None
-    assert all(_is_zero(c) for c in wd.cmd.snapshot()[k:])
-    _driven_by_timer(wd, policy, wid=2)
-
-
-def _driven_by_timer(io, policy, wid=4, pose=(1.3, 0.6, 0.0)):
-    """:func:`_moving` for a planner whose timer runs fast: the first command after the
-    odometry may come from a tick that ran before the odometry was taken in (a stale
-    stop, as in CI once), so wait for the first driving command after it instead."""
-    io.send_goal(*_centre(policy, wid))
-    start = io.cmd.count()
-    io.odom_pub.publish(io.odom(*pose))
-    _, cmd = io.cmd.wait_for(lambda m: _speed(m) > 0.0, start=start)
-    assert cmd is not None
-
-
 def test_odometry_in_another_frame_is_ignored(holo, policy):
     goal = _centre(policy, 4)
     holo.send_goal(*goal)
@@ -308,6 +303,193 @@ def test_new_goal_replaces_the_old(holo, policy):
         cmd = holo.send_odom(*pose)
         u = cv.saturate(policy.velocity(np.array(pose[:2]), goal), MAX_LINEAR)
         np.testing.assert_allclose([cmd.linear.x, cmd.linear.y], u, rtol=1e-9)
+
+
+# ------------------------------------------------------------------ faults and bad states
+
+
+class OwnDomain:
+    """A harness and a simulated clock on a domain of their own, for tests that move time
+    (the module's other planners would see the jump)."""
+
+    def __enter__(self):
+        self.harness = RosHarness(allocate_domain_id(), name='own_probe')
+        self.clock = SimClock(self.harness)
+        return self
+
+    def __exit__(self, *exc):
+        self.harness.close()
+
+
+def test_pose_outside_the_free_space_stops_the_robot(holo, policy):
+    _moving(holo, policy)
+    # Inside the central block, then beyond the outer boundary: there the field has no
+    # guarantee and grows without bound near its sources.
+    assert _is_zero(holo.send_odom(2.8, 2.0, 0.0))
+    assert _is_zero(holo.send_odom(5.3, 1.0, 0.0))
+    # Back in the free space the goal is still active and drives again.
+    assert _speed(holo.send_odom(1.3, 0.6, 0.0)) > 0.0
+
+
+def test_diff_drive_controlled_point_outside_the_free_space_stops(diff, policy):
+    diff.send_goal(*_centre(policy, 2))
+    # The axle 1 cm below the wall (y = 2.35), facing it: the point 2 cm ahead is inside.
+    assert _is_zero(diff.send_odom(1.0, 2.34, math.pi / 2))
+    cmd = diff.send_odom(1.0, 2.34, -math.pi / 2)
+    assert cmd is not None and not _is_zero(cmd)
+
+
+def test_goal_in_the_region_of_a_failed_waypoint_is_rejected(
+        harness, clock, policy, trained_policy_dir, tmp_path_factory):  # noqa: F811
+    failed = fail_waypoint(trained_policy_dir, tmp_path_factory.mktemp('failed') / 'p', 3,
+                           error='no safe policy for goal (1.0, 4.0)')
+    log = RosoutLog(harness)
+    io = PlannerIO(harness, clock, 'failed', failed)
+    assert log.wait_for('waypoint 3 failed training: no safe policy for goal (1.0, 4.0): '
+                        'goals in its region will be rejected') is not None
+    _moving(io, policy)
+    start = io.cmd.count()
+    io.goal_pub.publish(cv.pose_stamped(1.1, 3.9, 0.0, 'map', clock.stamp()))
+    _, stop = io.cmd.wait_for(start=start)
+    assert _is_zero(stop)
+    line = log.wait_for('is in the region of waypoint 3')
+    assert line is not None and line.startswith('goal rejected: (1.100, 3.900) is in the '
+                                                'region of waypoint 3 failed training: no '
+                                                'safe policy for goal (1.0, 4.0); stopping')
+    # Still running: the next goal is served.
+    _moving(io, policy, wid=1, pose=(1.0, 1.0, 0.0))
+
+
+def test_stamped_cmd_vel_as_nav2_jazzy(harness, clock, trained_policy_dir, policy):  # noqa: F811
+    io = PlannerIO(harness, clock, 'stamped', trained_policy_dir, enable_stamped_cmd_vel=True)
+    goal = _centre(policy, 4)
+    io.send_goal(*goal)
+    cmd = io.send_odom(1.3, 0.6, 0.0)
+    assert isinstance(cmd, TwistStamped) and cmd.header.frame_id == 'base_link'
+    assert cv.time_to_seconds(cmd.header.stamp) == pytest.approx(clock.now, abs=1e-6)
+    u = cv.saturate(policy.velocity(np.array([1.3, 0.6]), goal), MAX_LINEAR)
+    np.testing.assert_allclose([cmd.twist.linear.x, cmd.twist.linear.y], u, rtol=1e-9)
+    assert _is_zero(io.send_odom(goal[0], goal[1], 0.0))
+
+
+def test_first_command_does_not_wait_for_the_predicted_path(holo, policy, monkeypatch):
+    release = threading.Event()
+    original = planner_node.predict_path
+
+    def slow(*args, **kwargs):
+        # Longer than any wait of this test: a planner that computes the path before
+        # commanding cannot answer the odometry below.
+        release.wait(2 * WAIT_S)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(planner_node, 'predict_path', slow)
+    try:
+        start = holo.path.count()
+        holo.send_goal(*_centre(policy, 1))
+        cmd = holo.send_odom(1.0, 4.0, 0.0)
+        assert cmd is not None and _speed(cmd) > 0.0
+        assert holo.path.count() == start
+    finally:
+        release.set()
+    assert holo.path.wait_for(start=start)[1] is not None
+
+
+def test_watchdog_stops_the_robot_within_the_timeout_at_a_low_control_rate(
+        trained_policy_dir, policy):  # noqa: F811
+    with OwnDomain() as own:
+        wd = PlannerIO(own.harness, own.clock, 'wd', trained_policy_dir, control_rate_hz=0.1)
+        _moving(wd, policy)
+        start = wd.cmd.count()
+        # No odometry for 1.5 timeouts of simulated time: far less than one control period
+        # (10 s), yet the watchdog (every half timeout) stops the robot.
+        own.clock.advance(1.5 * ODOM_TIMEOUT + 0.01, [wd.node])
+        k, stop = wd.cmd.wait_for(_is_zero, start=start)
+        assert stop is not None
+        # It stays stopped, and fresh odometry drives again.
+        own.clock.advance(ODOM_TIMEOUT, [wd.node])
+        assert wd.cmd.wait_for(start=k + 1)[1] is not None
+        assert all(_is_zero(c) for c in wd.cmd.snapshot()[start:])
+        _moving(wd, policy, wid=2)
+
+
+def _wait_driving(io, pose, clock, tries=100):
+    """Odometry at ``pose`` until a command drives (a fix on another topic may still be
+    on its way); the driving command, or None."""
+    for _ in range(tries):
+        cmd = io.send_odom(*pose)
+        if cmd is not None and not _is_zero(cmd):
+            return cmd
+        time.sleep(0.02)
+    return None
+
+
+def test_amcl_pose_corrects_the_odometry(trained_policy_dir, policy):  # noqa: F811
+    with OwnDomain() as own:
+        io = PlannerIO(own.harness, own.clock, 'amcl', trained_policy_dir,
+                       localisation='amcl_pose', amcl_max_travel_m=1.0)
+        goal = _centre(policy, 4)
+        io.send_goal(*goal)
+        # Odometry alone is not a pose in this mode: the robot does not move.
+        assert _is_zero(io.send_odom(0.2, 0.1, 0.0))
+        # AMCL puts the odometry frame at (1.0, 0.5), turned by 0.4 rad, in the map: the
+        # robot, at (0.2, 0.1, 0) in odometry, is at map_from_odom (+) that in the map.
+        map_from_odom = np.array([1.0, 0.5, 0.4])
+        fix = cv.compose_se2(map_from_odom, (0.2, 0.1, 0.0))
+        msg = PoseWithCovarianceStamped()
+        msg.header.frame_id = 'map'
+        msg.header.stamp = own.clock.stamp()
+        msg.pose.pose = cv.pose_stamped(fix[0], fix[1], fix[2], 'map', msg.header.stamp).pose
+        io.fix_pub.publish(msg)
+        assert _wait_driving(io, (0.2, 0.1, 0.0), own.clock) is not None
+        # Later odometry is carried by the correction: the command is the field at the
+        # corrected pose, rotated into the base frame of the corrected heading.
+        odom_pose = (0.5, 0.3, 0.2)
+        own.clock.advance(0.1, [io.node])
+        cmd = io.send_odom(*odom_pose)
+        x, y, yaw = cv.compose_se2(map_from_odom, odom_pose)
+        u = cv.saturate(policy.velocity(np.array([x, y]), goal), MAX_LINEAR)
+        np.testing.assert_allclose([cmd.linear.x, cmd.linear.y], cv.world_to_base(u, yaw),
+                                   rtol=1e-9, atol=1e-12)
+        # A fix 1 m of travel old (amcl_max_travel_m) is stale: the robot stops.
+        for k in range(1, 12):
+            own.clock.advance(0.1, [io.node])
+            cmd = io.send_odom(0.5 + 0.1 * k, 0.3, 0.2)
+        assert _is_zero(cmd)
+
+
+def test_shutdown_sends_a_zero_twist(harness, domain_id, trained_policy_dir,  # noqa: F811
+                                     policy, tmp_path):
+    proc = node_process('ahpf_nav_ros.ros.planner_node', domain_id, tmp_path / 'p.log',
+                        {'policy_dir': trained_policy_dir, 'odom_timeout_s': 10.0},
+                        ['-r', '__ns:=/shut'])
+    try:
+        cmd = harness.collect(Twist, '/shut/cmd_vel')
+        reached = harness.collect(Bool, '/shut/planner_node/goal_reached', LATCHED)
+        goal_pub = harness.publisher(PoseStamped, '/shut/goal_pose')
+        odom_pub = harness.publisher(Odometry, '/shut/odom')
+        assert _wait(lambda: goal_pub.get_subscription_count() > 0
+                     and odom_pub.get_subscription_count() > 0
+                     and cmd.subscription.get_publisher_count() > 0
+                     and reached.subscription.get_publisher_count() > 0), proc.output()
+        clock = harness.node.get_clock()
+        goal = _centre(policy, 4)
+        goal_pub.publish(cv.pose_stamped(goal[0], goal[1], 0.0, 'map', clock.now().to_msg()))
+        assert reached.wait_for(lambda m: not m.data)[1] is not None, proc.output()
+        msg = Odometry()
+        msg.header.frame_id = 'odom'
+        msg.header.stamp = clock.now().to_msg()
+        msg.pose.pose = cv.pose_stamped(1.3, 0.6, 0.0, 'odom', msg.header.stamp).pose
+        odom_pub.publish(msg)
+        k, driving = cmd.wait_for(lambda m: _speed(m) > 0.0)
+        assert driving is not None, proc.output()
+        proc.proc.send_signal(signal.SIGINT)
+        assert proc.wait(WAIT_S) == 0, proc.output()
+        _, stop = cmd.wait_for(_is_zero, start=k + 1)
+        assert stop is not None, proc.output()
+        assert _is_zero(cmd.last())
+        assert 'shutting down: stopping the robot' in proc.output()
+    finally:
+        proc.stop()
 
 
 # ------------------------------------------------------------------ start-up failures

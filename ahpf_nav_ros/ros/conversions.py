@@ -50,7 +50,7 @@ def wrap_angle(angle):
 
 
 def pose_from_odometry(msg):
-    """Return the planar pose of a ``nav_msgs/Odometry`` message.
+    """Return the planar pose of a ``nav_msgs/Odometry`` (or ``PoseWithCovarianceStamped``).
 
     Returns
     -------
@@ -98,6 +98,24 @@ def compose_se2(a, b):
     bx, by, bth = b
     c, s = math.cos(ath), math.sin(ath)
     return np.array([ax + c * bx - s * by, ay + s * bx + c * by, wrap_angle(ath + bth)])
+
+
+def invert_se2(a):
+    """Invert a planar transform: the pose of frame A in frame B, given B in A.
+
+    Parameters
+    ----------
+    a : array_like, shape (3,)
+        ``(x, y, yaw)``, metres and radians.
+
+    Returns
+    -------
+    numpy.ndarray, shape (3,)
+        ``b`` with ``compose_se2(a, b) == (0, 0, 0)``.
+    """
+    x, y, th = a
+    c, s = math.cos(th), math.sin(th)
+    return np.array([-c * x - s * y, s * x - c * y, wrap_angle(-th)])
 
 
 def rotate(vector, angle):

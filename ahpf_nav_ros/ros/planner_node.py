@@ -3,61 +3,69 @@
 Subscribes
     ``goal_pose`` (geometry_msgs/PoseStamped): a goal in ``global_frame`` inside one of the
     policy's waypoint regions. A new goal replaces the current one.
-    ``odom`` (nav_msgs/Odometry): the robot pose, in ``odom_frame`` (see
-    :mod:`ahpf_nav_ros.ros.odometry` for how it maps to ``global_frame`` without tf2).
+    ``odom`` (nav_msgs/Odometry) and, with ``localisation: amcl_pose``, ``amcl_pose``
+    (geometry_msgs/PoseWithCovarianceStamped): the robot pose (see
+    :mod:`ahpf_nav_ros.ros.localisation` for the frames without tf2).
 
 Publishes
-    ``cmd_vel`` (geometry_msgs/Twist): the command in the robot's base frame, while a goal
-    is active. A single zero twist is sent when the node stops driving (goal reached,
-    goal rejected); while no goal is active nothing is published, so that another source
-    (teleoperation) can drive the robot. While a goal is active but the odometry is stale
-    or not finite, a zero twist is sent every control period.
+    ``cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``enable_stamped_cmd_vel`` as
+    Nav2 Jazzy does): the command in the robot's base frame, while a goal is active. A
+    single zero twist is sent when the node stops driving (goal reached, goal rejected,
+    node shut down); while no goal is active nothing is published, so that another
+    source (teleoperation) can drive the robot. While a goal is active but the pose is
+    unusable (stale or non-finite odometry, a stale or missing AMCL fix, a pose outside
+    the free space) a zero twist answers every odometry message and watchdog tick.
     ``~/goal_reached`` (std_msgs/Bool, transient local, depth 1): ``False`` when a goal is
     accepted or rejected, ``True`` once the robot is within ``goal_tolerance`` of it.
     ``~/predicted_path`` (nav_msgs/Path, transient local, depth 1): the streamline of the
-    field from the robot to the goal, published when a goal is accepted (or, if no
-    odometry has arrived yet, with the first odometry after it), for RViz.
+    field from the robot to the goal, computed on a thread of its own after a goal is
+    accepted (from the first odometry after it), for RViz; the first command never
+    waits for it.
 
 Control
     The field is evaluated at the controlled point — the robot position (holonomic) or a
     point ``lookahead_offset`` ahead of it (diff drive) — and scaled down to
     ``max_linear_speed`` keeping its direction. Holonomic: the velocity is rotated into
     the base frame. Diff drive: point-offset feedback linearisation gives ``(v, omega)``,
-    scaled together to the speed limits. With ``publish_on_odom`` (default) every
-    odometry message produces its command at once, which removes up to one timer period
-    of latency; the timer at ``control_rate_hz`` then only acts when no odometry arrived
-    in the last period (the stale-odometry watchdog), and runs only while a goal is
-    active. ``benchmarks/bench_ros_latency.py`` measures odometry -> cmd_vel through DDS
-    between processes: well under a millisecond in the median with ``publish_on_odom``,
-    against about half a timer period (25 ms at 20 Hz) with the timer alone.
+    scaled together to the speed limits. The field's guarantees (inward at the boundary,
+    convergence) hold inside the workspace's free space only, and it grows without bound
+    near its sources outside: a robot position or controlled point outside the free
+    space stops the robot. With ``publish_on_odom`` (default) every odometry message
+    produces its command at once, which removes up to one timer period of latency; the
+    timer at ``control_rate_hz`` then only acts when no odometry arrived in the last
+    period. A separate watchdog ticks every ``odom_timeout_s / 2`` while a goal is active,
+    whatever the control rate, so a robot whose odometry stops is stopped at most
+    ``1.5 odom_timeout_s`` after the last pose. ``benchmarks/bench_ros_latency.py``
+    measures odometry -> cmd_vel through DDS between processes: well under a millisecond
+    in the median with ``publish_on_odom``, against about half a timer period (25 ms at
+    20 Hz) with the timer alone.
+
+Waypoints that failed training (``PolicySet.failed``) are listed at start-up; a goal in
+one of their regions is rejected with the waypoint and the reason.
 """
 
 import math
 import sys
+import threading
+import time
 
-from geometry_msgs.msg import PoseStamped, Twist
-from nav_msgs.msg import Odometry, Path
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
+from nav_msgs.msg import Path
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from std_msgs.msg import Bool
 
-from ahpf_nav_ros.ros import conversions, odometry
-from ahpf_nav_ros.ros.parameters import declare, finite_triple, one_of, StartupError
+from ahpf_nav_ros.ros import conversions, localisation, qos
+from ahpf_nav_ros.ros.parameters import declare, one_of, StartupError
 from ahpf_nav_ros.ros.runner import load_policy_set, run_node
 
 DRIVE_MODES = ('holonomic', 'diff_drive')
 
-#: Odometry: best effort, keep the latest only. A best-effort reader matches both
-#: reliable and best-effort writers (simulators and drivers differ), and a stale pose
-#: queued behind a fresh one is worthless to a controller.
-ODOM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                      reliability=ReliabilityPolicy.BEST_EFFORT)
-#: Latched outputs, so RViz or a mission node that starts later still sees the state.
-LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Points of the predicted path between two deliberate releases of the GIL, so that the
+#: control callbacks wait at most about a millisecond for the path thread.
+PATH_YIELD_EVERY = 20
 
 
 def predict_path(velocity, start, goal, tolerance, step=0.05, max_points=2000):
@@ -98,6 +106,8 @@ def predict_path(velocity, start, goal, tolerance, step=0.05, max_points=2000):
         return u / speed
 
     while len(points) < max_points:
+        if len(points) % PATH_YIELD_EVERY == 0:
+            time.sleep(0)
         r = math.hypot(*(p - goal))
         if r <= tolerance:
             break
@@ -143,6 +153,66 @@ def field_for_goal(policy_set, wid, goal):
     return field
 
 
+class PathWorker:
+    """Computes predicted paths on a thread of its own; only the newest request counts.
+
+    A streamline of up to 2,000 points takes tens of milliseconds: inside a callback it
+    would hold back the first command of every goal.
+
+    Parameters
+    ----------
+    publish : callable
+        ``publish(points)`` with the finished path, shape (N, 2), called on the worker
+        thread (rclpy publishers may be used from any thread).
+    """
+
+    def __init__(self, publish):
+        self._publish = publish
+        self._lock = threading.Condition()
+        self._request = None
+        self._generation = 0
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name='predicted_path', daemon=True)
+        self._thread.start()
+
+    def request(self, field, start, goal, tolerance):
+        """Ask for the path from ``start`` to ``goal``; replaces any request not started."""
+        with self._lock:
+            self._generation += 1
+            self._request = (self._generation, field, np.array(start, dtype=float),
+                             np.array(goal, dtype=float), tolerance)
+            self._lock.notify()
+
+    def cancel(self):
+        """Drop the pending request, and the result of one being computed."""
+        with self._lock:
+            self._generation += 1
+            self._request = None
+
+    def close(self):
+        """Stop the thread (waits for a path being computed)."""
+        with self._lock:
+            self._closed = True
+            self._request = None
+            self._lock.notify()
+        self._thread.join()
+
+    def _run(self):
+        while True:
+            with self._lock:
+                while self._request is None and not self._closed:
+                    self._lock.wait()
+                if self._closed:
+                    return
+                generation, field, start, goal, tolerance = self._request
+                self._request = None
+            points = predict_path(field, start, goal, tolerance)
+            with self._lock:
+                current = generation == self._generation and not self._closed
+            if current:
+                self._publish(points)
+
+
 class PlannerNode(Node):
     """Follow the learned field of the waypoint region that holds the current goal.
 
@@ -155,7 +225,8 @@ class PlannerNode(Node):
     Raises
     ------
     StartupError
-        Bad parameters, or a missing / corrupt / mismatched ``policy_dir``.
+        Bad parameters, or a missing / corrupt / mismatched ``policy_dir``, or one in
+        which no waypoint was trained.
     """
 
     DEFAULT_NAME = 'planner_node'
@@ -164,7 +235,14 @@ class PlannerNode(Node):
         super().__init__(node_name, **kwargs)
         try:
             self._declare_parameters()
+            self._pose = localisation.PoseInput(
+                self, self._on_odom, "Frame of goals and of the policy's workspace; goals "
+                'in any other frame are rejected.')
             self._policy = load_policy_set(self._policy_dir)
+            if not self._policy.waypoint_ids:
+                raise StartupError(f'policy_dir {self._policy_dir}: no waypoint was trained ('
+                                   + '; '.join(self._policy.unavailable_reason(w)
+                                               for w in self._policy.failed) + ')')
             # The first field evaluation loads the compiled kernel (~0.3 s here): pay it
             # at start-up rather than on the first command.
             first = self._policy.waypoint_ids[0]
@@ -173,29 +251,35 @@ class PlannerNode(Node):
         except BaseException:
             self.destroy_node()
             raise
-        self._odom = odometry.OdometryInput(self._odom_frame, self._odom_to_global)
         self._goal = None            # (2,) global frame, metres
         self._goal_id = None         # waypoint id whose field is followed
         self._field = None           # velocity(p) -> (2,) of the current goal
         self._state = 'idle'         # 'idle' | 'active' | 'reached'
-        self._path_pending = False   # goal accepted before any odometry
+        self._path_pending = False   # goal accepted, its path not yet requested
         self._commanded_since_tick = False
 
-        self._cmd_pub = self.create_publisher(Twist, 'cmd_vel', 1)
-        self._reached_pub = self.create_publisher(Bool, '~/goal_reached', LATCHED_QOS)
-        self._path_pub = self.create_publisher(Path, '~/predicted_path', LATCHED_QOS)
-        self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, 10)
-        self.create_subscription(Odometry, 'odom', self._on_odom, ODOM_QOS)
+        cmd_type = TwistStamped if self._stamped else Twist
+        self._cmd_pub = self.create_publisher(cmd_type, 'cmd_vel', qos.COMMAND_QOS)
+        self._reached_pub = self.create_publisher(Bool, '~/goal_reached', qos.LATCHED_QOS)
+        self._path_pub = self.create_publisher(Path, '~/predicted_path', qos.LATCHED_QOS)
+        self._paths = PathWorker(self._publish_path)
+        self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, qos.DEFAULT_QOS)
         self._timer = self.create_timer(1.0 / self._rate, self._on_timer)
-        # The timer has work only while a goal is active: idle, it would cost CPU for
-        # nothing (measured ~9 % of a core at 200 Hz).
+        self._watchdog = self.create_timer(self._odom_timeout / 2.0, self._on_watchdog)
+        # Both timers have work only while a goal is active: idle, they would cost CPU
+        # for nothing (measured ~9 % of a core at 200 Hz).
         self._timer.cancel()
+        self._watchdog.cancel()
         self.add_on_set_parameters_callback(self._validate_parameter_update)
         self.add_post_set_parameters_callback(self._apply_parameter_update)
         self.get_logger().info(
             f'loaded {self._policy_dir}: workspace {self._policy.workspace.name!r}, '
             f'waypoints {list(self._policy.waypoint_ids)}; {self._drive_mode} at '
-            f'{self._rate:g} Hz, |v| <= {self._max_linear:g} m/s')
+            f'{self._rate:g} Hz, |v| <= {self._max_linear:g} m/s, localisation '
+            f'{self._pose.mode}, cmd_vel {cmd_type.__name__}')
+        for wid in self._policy.failed:
+            self.get_logger().warning(f'{self._policy.unavailable_reason(wid)}: goals in '
+                                      'its region will be rejected')
 
     # ------------------------------------------------------------------ parameters
 
@@ -220,7 +304,8 @@ class PlannerNode(Node):
             low=1e-4, high=10.0)
         self._odom_timeout = declare(
             self, 'odom_timeout_s', 0.5, 'Odometry older than this (by header stamp or '
-            'receipt, whichever is older) stops the robot, s.', low=1e-3, high=60.0)
+            'receipt, whichever is older) stops the robot, s; the watchdog checks every '
+            'half of it.', low=1e-3, high=60.0)
         self._drive_mode = one_of(declare(
             self, 'drive_mode', 'holonomic', 'holonomic: cmd_vel.linear.x/y in the base '
             'frame; diff_drive: linear.x and angular.z by point-offset feedback '
@@ -230,20 +315,16 @@ class PlannerNode(Node):
             self, 'lookahead_offset', 0.02, 'diff_drive: distance of the controlled point '
             'ahead of the axle centre, m. Must be below goal_tolerance (the axle centre '
             'ends this far from where the point converges).', low=1e-3, high=1.0)
-        self._global_frame = declare(
-            self, 'global_frame', 'map', 'Frame of goals and of the policy\'s workspace; '
-            'goals in any other frame are rejected.', read_only=True)
-        self._odom_frame = declare(
-            self, 'odom_frame', 'odom', 'The only odometry header.frame_id accepted; '
-            'taken to coincide with global_frame unless odom_to_global says otherwise.',
-            read_only=True)
-        self._odom_to_global = finite_triple(declare(
-            self, 'odom_to_global', [0.0, 0.0, 0.0], 'Static pose [x m, y m, yaw rad] of '
-            'odom_frame in global_frame (tf2 is not used).', read_only=True),
-            'odom_to_global')
         self._publish_on_odom = declare(
             self, 'publish_on_odom', True, 'Compute and publish a command on every '
             'odometry message (lowest latency); the timer then only covers gaps.')
+        self._stamped = declare(
+            self, 'enable_stamped_cmd_vel', False, 'Publish cmd_vel as '
+            'geometry_msgs/TwistStamped (header: now, base_frame), as Nav2 Jazzy does; '
+            'false: geometry_msgs/Twist.', read_only=True)
+        self._base_frame = declare(
+            self, 'base_frame', 'base_link', 'header.frame_id of a stamped cmd_vel.',
+            read_only=True)
         self._check_lookahead(self._lookahead, self._tolerance)
 
     def _check_lookahead(self, lookahead, tolerance):
@@ -269,36 +350,40 @@ class PlannerNode(Node):
         for p in params:
             if p.name in fields:
                 setattr(self, fields[p.name], p.value)
+            if p.name == 'odom_timeout_s':
+                active = not self._watchdog.is_canceled()
+                self.destroy_timer(self._watchdog)
+                self._watchdog = self.create_timer(p.value / 2.0, self._on_watchdog)
+                if not active:
+                    self._watchdog.cancel()
 
     # ------------------------------------------------------------------ callbacks
-
-    def _now(self):
-        return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_goal(self, msg):
         goal = conversions.point_from_pose_stamped(msg)
         reason = None
-        if msg.header.frame_id != self._global_frame:
+        wid = None
+        if msg.header.frame_id != self._pose.global_frame:
             reason = (f'frame {msg.header.frame_id!r} is not global_frame '
-                      f'{self._global_frame!r}')
+                      f'{self._pose.global_frame!r}')
         elif not conversions.pose_stamped_is_finite(msg):
             reason = 'it contains NaN or infinite numbers'
         else:
             wid = self._policy.waypoint_for(goal)
             if wid is None:
                 reason = (f'({goal[0]:.3f}, {goal[1]:.3f}) lies in no waypoint region of '
-                          f'{list(self._policy.waypoint_ids)}')
+                          f'{list(self._policy.workspace.waypoint_ids)}')
+            elif not self._policy.available(wid):
+                reason = (f'({goal[0]:.3f}, {goal[1]:.3f}) is in the region of '
+                          f'{self._policy.unavailable_reason(wid)}')
         if reason is not None:
             self.get_logger().error(f'goal rejected: {reason}; stopping')
             had_goal = self._state == 'active'
-            self._goal = None
-            self._goal_id = None
-            self._state = 'idle'
-            self._timer.cancel()
+            self._set_idle()
             self._reached_pub.publish(Bool(data=False))
             # Stop even if idle: the rejected goal may have been meant to replace a
             # motion commanded by someone else, and a zero twist is always safe.
-            self._cmd_pub.publish(Twist())
+            self._publish_cmd(Twist())
             if had_goal:
                 self.get_logger().info('previous goal cancelled')
             return
@@ -309,29 +394,24 @@ class PlannerNode(Node):
         if self._timer.is_canceled():
             self._commanded_since_tick = False
             self._timer.reset()
+        if self._watchdog.is_canceled():
+            self._watchdog.reset()
         self._reached_pub.publish(Bool(data=False))
         self.get_logger().info(
             f'goal ({goal[0]:.3f}, {goal[1]:.3f}) accepted: waypoint {wid}')
+        self._paths.cancel()
         self._path_pending = True
-        self._publish_predicted_path()
-        # No command here: the next odometry message (or the watchdog timer) drives, so
-        # that every command answers exactly one pose.
+        self._request_path()
+        # No command here: the next odometry message (or the timer) drives, so that
+        # every command answers exactly one pose.
 
-    def _on_odom(self, msg):
-        status = self._odom.update(msg, self._now())
-        if status == odometry.WRONG_FRAME:
-            self.get_logger().warning(
-                f'ignoring odometry in frame {msg.header.frame_id!r}: expected '
-                f'odom_frame {self._odom_frame!r}', throttle_duration_sec=5.0)
-            return
-        if status == odometry.NON_FINITE:
-            self.get_logger().error('odometry pose is not finite; stopping until a finite '
-                                    'pose arrives', throttle_duration_sec=2.0)
-        if self._path_pending:
-            self._publish_predicted_path()
+    def _on_odom(self, status):
         if self._publish_on_odom:
             self._control()
             self._commanded_since_tick = True
+        # After the command: the path is for RViz and must never delay the robot.
+        if self._path_pending:
+            self._request_path()
 
     def _on_timer(self):
         if self._commanded_since_tick:
@@ -340,16 +420,78 @@ class PlannerNode(Node):
             return
         self._control()
 
+    def _on_watchdog(self):
+        if self._state == 'active' and self._pose.fresh_pose(self._odom_timeout)[0] is None:
+            self._control()
+
+    def on_shutdown(self):
+        """Stop a robot being driven before the node goes (called by ``run_node``)."""
+        if self._state != 'active':
+            return
+        self.get_logger().info('shutting down: stopping the robot')
+        self._set_idle()
+        self._publish_cmd(Twist())
+        # cmd_vel is reliable: wait until the stop is acknowledged before the participant
+        # (and with it any unsent sample) goes away.
+        self._cmd_pub.wait_for_all_acked(Duration(seconds=1.0))
+
+    def destroy_node(self):
+        paths = getattr(self, '_paths', None)
+        if paths is not None:
+            paths.close()
+        return super().destroy_node()
+
     # ------------------------------------------------------------------ control
 
-    def _publish_predicted_path(self):
-        pose = self._odom.pose
+    def _set_idle(self):
+        self._goal = None
+        self._goal_id = None
+        self._field = None
+        self._state = 'idle'
+        self._path_pending = False
+        self._paths.cancel()
+        self._timer.cancel()
+        self._watchdog.cancel()
+
+    def _request_path(self):
+        pose = self._pose.pose
         if self._goal is None or pose is None:
             return
         self._path_pending = False
-        points = predict_path(self._field, pose[:2], self._goal, self._tolerance)
+        if self._policy.workspace.contains(pose[:2]):
+            self._paths.request(self._field, pose[:2], self._goal, self._tolerance)
+
+    def _publish_path(self, points):
         self._path_pub.publish(conversions.path_from_points(
-            points, self._global_frame, self.get_clock().now().to_msg()))
+            points, self._pose.global_frame, self.get_clock().now().to_msg()))
+
+    def _publish_cmd(self, twist):
+        if not self._stamped:
+            self._cmd_pub.publish(twist)
+            return
+        msg = TwistStamped()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = self._base_frame
+        msg.twist = twist
+        self._cmd_pub.publish(msg)
+
+    def controlled_point(self, pose):
+        """Where the field is evaluated: the robot position, or the diff-drive look-ahead.
+
+        Parameters
+        ----------
+        pose : array_like, shape (3,)
+            ``(x, y, yaw)`` in the global frame, metres and radians.
+
+        Returns
+        -------
+        numpy.ndarray, shape (2,)
+        """
+        x, y, yaw = pose
+        if self._drive_mode == 'holonomic':
+            return np.array([x, y])
+        return np.array([x + self._lookahead * math.cos(yaw),
+                         y + self._lookahead * math.sin(yaw)])
 
     def compute_command(self, pose, field):
         """Return the base-frame command for a robot pose.
@@ -367,13 +509,8 @@ class PlannerNode(Node):
         geometry_msgs.msg.Twist or None
             None if the field is not finite there (a singular point).
         """
-        x, y, yaw = pose
-        if self._drive_mode == 'holonomic':
-            point = np.array([x, y])
-        else:
-            point = np.array([x + self._lookahead * math.cos(yaw),
-                              y + self._lookahead * math.sin(yaw)])
-        u = field(point)
+        yaw = pose[2]
+        u = field(self.controlled_point(pose))
         if not np.all(np.isfinite(u)):
             return None
         u = conversions.saturate(u, self._max_linear)
@@ -385,22 +522,35 @@ class PlannerNode(Node):
                                               self._max_angular)
         return conversions.twist(v, 0.0, omega)
 
+    def _unusable(self, pose):
+        """Why the field must not be followed from ``pose`` (None if it may)."""
+        points = [('robot position', pose[:2])]
+        if self._drive_mode == 'diff_drive':
+            points.append(('controlled point', self.controlled_point(pose)))
+        for name, p in points:
+            if not self._policy.workspace.contains(p):
+                return (f'{name} ({p[0]:.3f}, {p[1]:.3f}) is outside the free space, where '
+                        'the field has no guarantee')
+        return None
+
     def _control(self):
         if self._state != 'active':
             return
-        pose = self._odom.fresh_pose(self._now(), self._odom_timeout)
-        if pose is None:
-            self.get_logger().warning(
-                'no fresh odometry (older than odom_timeout_s or not finite): stopping',
-                throttle_duration_sec=2.0)
-            self._cmd_pub.publish(Twist())
+        pose, reason = self._pose.fresh_pose(self._odom_timeout)
+        if pose is not None:
+            reason = self._unusable(pose)
+        if reason is not None:
+            self.get_logger().warning(f'no usable pose: {reason}; stopping',
+                                      throttle_duration_sec=2.0)
+            self._publish_cmd(Twist())
             return
         goal = self._goal
         distance = math.hypot(pose[0] - goal[0], pose[1] - goal[1])
         if distance <= self._tolerance:
             self._state = 'reached'
             self._timer.cancel()
-            self._cmd_pub.publish(Twist())
+            self._watchdog.cancel()
+            self._publish_cmd(Twist())
             self._reached_pub.publish(Bool(data=True))
             self.get_logger().info(
                 f'goal ({goal[0]:.3f}, {goal[1]:.3f}) reached: {distance:.3f} m away')
@@ -411,7 +561,7 @@ class PlannerNode(Node):
                 f'field not finite at ({pose[0]:.3f}, {pose[1]:.3f}); stopping',
                 throttle_duration_sec=2.0)
             cmd = Twist()
-        self._cmd_pub.publish(cmd)
+        self._publish_cmd(cmd)
 
 
 def main(args=None):

@@ -1,9 +1,11 @@
 """The ``main()`` shared by the nodes, and policy loading with start-up error reporting."""
 
+import signal
+
 import rclpy
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 
 from ahpf_nav_ros.core.errors import PolicyError, WorkspaceError
 from ahpf_nav_ros.ros.parameters import StartupError
@@ -11,6 +13,9 @@ from ahpf_nav_ros.ros.parameters import StartupError
 #: Exceptions a node constructor raises for a bad configuration. They are reported as one
 #: log line and exit status 1, never as a traceback: the message says what to fix.
 CONFIGURATION_ERRORS = (StartupError, PolicyError, WorkspaceError, ParameterException)
+
+#: Longest wait of the spin loop before it looks for a stop request, seconds.
+SIGNAL_POLL_S = 0.1
 
 
 def load_policy_set(policy_dir):
@@ -49,7 +54,12 @@ def load_policy_set(policy_dir):
 
 
 def run_node(node_class, args=None):
-    """Create a node, spin it until shutdown, and return the process exit status.
+    """Create a node, spin it until SIGINT / SIGTERM, and return the process exit status.
+
+    rclpy's own signal handlers shut the context down at once, after which a node can no
+    longer publish; these handlers only ask the loop to stop, so that the node's
+    ``on_shutdown()`` (if it has one) still runs with a live context — the planner sends
+    its final zero twist there.
 
     Parameters
     ----------
@@ -64,7 +74,10 @@ def run_node(node_class, args=None):
     int
         0 after a clean shutdown (SIGINT / SIGTERM), 1 if the node could not start.
     """
-    rclpy.init(args=args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = []
+    previous = {signum: signal.signal(signum, lambda number, frame: stop.append(number))
+                for signum in (signal.SIGINT, signal.SIGTERM)}
     node = None
     executor = None
     try:
@@ -76,17 +89,17 @@ def run_node(node_class, args=None):
             return 1
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        try:
-            executor.spin()
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        except _rclpy.RCLError:
-            # A signal can shut the context down while the executor is inside rcl; the
-            # error that follows is the shutdown itself, not a failure.
-            if rclpy.ok():
-                raise
+        # Python runs signal handlers between bytecodes only, never inside rcl_wait: the
+        # timeout bounds how long a stop request waits (events still wake it at once).
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=SIGNAL_POLL_S)
+        hook = getattr(node, 'on_shutdown', None)
+        if hook is not None and rclpy.ok():
+            hook()
         return 0
     finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
         if executor is not None:
             executor.shutdown()
         if node is not None:

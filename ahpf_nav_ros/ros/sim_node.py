@@ -1,7 +1,8 @@
 """sim_node: a kinematic robot simulator, so the navigation loop runs without Gazebo.
 
 Subscribes
-    ``cmd_vel`` (geometry_msgs/Twist), in the base frame. A holonomic robot uses
+    ``cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``enable_stamped_cmd_vel``),
+    in the base frame. A holonomic robot uses
     ``linear.x``, ``linear.y`` and ``angular.z``; a unicycle ``linear.x`` and
     ``angular.z`` (a non-zero ``linear.y`` is ignored with a warning). A command older
     than ``cmd_timeout_s`` is replaced by zero, as a motor driver's watchdog would.
@@ -10,6 +11,16 @@ Publishes
     ``odom`` (nav_msgs/Odometry) at ``rate_hz``: pose in ``odom_frame``, twist (the
     velocity actually applied) in ``base_frame``, as REP 105 puts it.
     ``~/collisions`` (std_msgs/UInt32, transient local): the number of collisions so far.
+    ``amcl_pose`` (geometry_msgs/PoseWithCovarianceStamped, ``map_frame``) at
+    ``amcl_rate_hz`` when that is positive: an AMCL-like localiser reporting the true
+    pose of ``amcl_delay_s`` ago, stamped with that time (AMCL stamps a fix with the
+    time of its laser scan, which is already in the past when the fix arrives).
+
+Odometry drift (``odom_drift: [scale_error, yaw_drift]``): the odometry integrates the
+applied twist with its translation scaled by ``1 + scale_error`` and ``yaw_drift``
+rad per metre travelled added to its yaw rate, so it wanders away from the true pose as
+the robot moves (as wheel odometry does) while collisions are checked on the true pose.
+Without drift the odometry is the true pose, and ``odom_frame`` coincides with the map.
 
 Each step integrates the body twist exactly over the elapsed time (the SE(2)
 exponential: straight lines and circular arcs). If the step would leave the free space
@@ -24,17 +35,17 @@ timer tick makes a long step that is refused early, and the normal steps after i
 to creep further than the contact radius and count a second collision.
 """
 
+import bisect
 import math
 import sys
 
-from geometry_msgs.msg import Twist
+from geometry_msgs.msg import PoseWithCovarianceStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 import numpy as np
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import UInt32
 
-from ahpf_nav_ros.ros import conversions
+from ahpf_nav_ros.ros import conversions, qos
 from ahpf_nav_ros.ros.parameters import declare, finite_triple, one_of, StartupError
 from ahpf_nav_ros.ros.runner import run_node
 
@@ -43,9 +54,8 @@ ROBOT_MODELS = ('holonomic', 'unicycle')
 #: A refused step closer than this to the previous refused one is the same collision, m.
 CONTACT_RADIUS = 0.05
 
-LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Seconds of true poses kept beyond ``amcl_delay_s`` for the AMCL-like fixes.
+HISTORY_MARGIN_S = 1.0
 
 
 def integrate_body_twist(pose, vx, vy, omega, dt):
@@ -115,17 +125,29 @@ class SimNode(Node):
             self.destroy_node()
             raise
         self._pose = np.array(self._initial_pose, dtype=float)
+        self._odom_pose = self._pose.copy()
+        self._history_t = []         # stamps of the true poses below, seconds
+        self._history = []           # true poses, for the AMCL-like fixes
         self._cmd = (0.0, 0.0, 0.0)
         self._cmd_time = None
         self._last_step = None
         self._collisions = 0
         self._contact = None         # (2,) where the last step was refused
 
-        self._odom_pub = self.create_publisher(Odometry, 'odom', 10)
-        self._collision_pub = self.create_publisher(UInt32, '~/collisions', LATCHED_QOS)
-        self.create_subscription(Twist, 'cmd_vel', self._on_cmd, 10)
+        self._odom_pub = self.create_publisher(Odometry, 'odom', qos.DEFAULT_QOS)
+        self._collision_pub = self.create_publisher(UInt32, '~/collisions', qos.LATCHED_QOS)
+        if self._stamped:
+            self.create_subscription(TwistStamped, 'cmd_vel',
+                                     lambda msg: self._on_cmd(msg.twist), qos.DEFAULT_QOS)
+        else:
+            self.create_subscription(Twist, 'cmd_vel', self._on_cmd, qos.DEFAULT_QOS)
         self._collision_pub.publish(UInt32(data=0))
         self._timer = self.create_timer(1.0 / self._rate, self._on_timer)
+        self._amcl_pub = None
+        if self._amcl_rate > 0.0:
+            self._amcl_pub = self.create_publisher(PoseWithCovarianceStamped, 'amcl_pose',
+                                                   qos.DEFAULT_QOS)
+            self._amcl_timer = self.create_timer(1.0 / self._amcl_rate, self._on_amcl_timer)
         self.get_logger().info(
             f'{self._model} robot at {list(self._initial_pose)}, {self._rate:g} Hz, '
             f'workspace {self._workspace_file or "(none: no collision checking)"}')
@@ -155,6 +177,25 @@ class SimNode(Node):
         self._check_step = declare(
             self, 'collision_check_step', 0.01, 'Largest spacing of the points checked '
             'along one integration step, m.', low=1e-4, high=1.0)
+        self._stamped = declare(
+            self, 'enable_stamped_cmd_vel', False, 'Subscribe cmd_vel as '
+            'geometry_msgs/TwistStamped (Nav2 Jazzy) instead of Twist.', read_only=True)
+        drift = declare(
+            self, 'odom_drift', [0.0, 0.0], 'Odometry error [scale_error, yaw_drift]: '
+            'translation scaled by 1 + scale_error, yaw_drift rad per metre travelled '
+            'added to the yaw rate; [0, 0]: odometry is the true pose.', read_only=True)
+        if len(drift) != 2 or not all(math.isfinite(v) for v in drift):
+            raise StartupError(f'parameter odom_drift: expected [scale_error, yaw_drift] '
+                               f'with two finite numbers, got {list(drift)}')
+        self._drift = (float(drift[0]), float(drift[1]))
+        self._amcl_rate = declare(
+            self, 'amcl_rate_hz', 0.0, 'Rate of the AMCL-like fixes on amcl_pose (true '
+            'pose, map_frame), Hz; 0 publishes none.', low=0.0, high=100.0, read_only=True)
+        self._amcl_delay = declare(
+            self, 'amcl_delay_s', 0.1, 'Age of each AMCL-like fix: the true pose of this '
+            'long ago, stamped with that time, s.', low=0.0, high=5.0, read_only=True)
+        self._map_frame = declare(
+            self, 'map_frame', 'map', 'header.frame_id of amcl_pose.', read_only=True)
 
     @staticmethod
     def _load_workspace(path):
@@ -223,7 +264,54 @@ class SimNode(Node):
                         f'collision #{self._collisions}: stopped at '
                         f'({self._pose[0]:.3f}, {self._pose[1]:.3f}); '
                         f'({blocked[0]:.3f}, {blocked[1]:.3f}) is outside the free space')
+        if dt > 0.0:
+            self._integrate_odometry(applied, dt)
+        self._remember(now)
         self._publish_odometry(now, applied)
+
+    def _odometry_twist(self, applied):
+        """The twist the drifting odometry believes in (the applied one without drift)."""
+        scale, yaw_drift = self._drift
+        vx, vy, wz = applied
+        return vx * (1.0 + scale), vy * (1.0 + scale), wz + yaw_drift * math.hypot(vx, vy)
+
+    def _integrate_odometry(self, applied, dt):
+        if not any(self._drift):
+            self._odom_pose = self._pose.copy()
+            return
+        if not any(applied):
+            return
+        # Odometry moves by what the wheels report for the part of the step the robot
+        # made (a blocked step's applied twist is already scaled to it).
+        self._odom_pose = integrate_body_twist(self._odom_pose,
+                                               *self._odometry_twist(applied), dt)
+
+    def _remember(self, now):
+        if self._amcl_pub is None:
+            return
+        self._history_t.append(now)
+        self._history.append(self._pose.copy())
+        cut = bisect.bisect_left(self._history_t, now - self._amcl_delay - HISTORY_MARGIN_S)
+        if cut > 64:
+            del self._history_t[:cut], self._history[:cut]
+
+    def _on_amcl_timer(self):
+        if not self._history_t:
+            return
+        # The newest step at least amcl_delay_s old (the oldest kept one if none is).
+        k = bisect.bisect_right(self._history_t, self._history_t[-1] - self._amcl_delay)
+        k = max(k - 1, 0)
+        x, y, yaw = self._history[k]
+        msg = PoseWithCovarianceStamped()
+        msg.header.stamp = conversions.seconds_to_time(self._history_t[k])
+        msg.header.frame_id = self._map_frame
+        msg.pose.pose.position.x = float(x)
+        msg.pose.pose.position.y = float(y)
+        msg.pose.pose.orientation = conversions.quaternion_from_yaw(yaw)
+        # A confident fix: 1 cm and 0.01 rad standard deviations.
+        msg.pose.covariance[0] = msg.pose.covariance[7] = 1e-4
+        msg.pose.covariance[35] = 1e-4
+        self._amcl_pub.publish(msg)
 
     def _checked_step(self, cmd, dt):
         """Poses along one step and how many of them, from the start, are free.
@@ -250,10 +338,10 @@ class SimNode(Node):
         msg.header.stamp = conversions.seconds_to_time(now)
         msg.header.frame_id = self._odom_frame
         msg.child_frame_id = self._base_frame
-        msg.pose.pose.position.x = float(self._pose[0])
-        msg.pose.pose.position.y = float(self._pose[1])
-        msg.pose.pose.orientation = conversions.quaternion_from_yaw(self._pose[2])
-        msg.twist.twist = conversions.twist(*applied)
+        msg.pose.pose.position.x = float(self._odom_pose[0])
+        msg.pose.pose.position.y = float(self._odom_pose[1])
+        msg.pose.pose.orientation = conversions.quaternion_from_yaw(self._odom_pose[2])
+        msg.twist.twist = conversions.twist(*self._odometry_twist(applied))
         self._odom_pub.publish(msg)
 
 
