@@ -18,11 +18,14 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import UInt32
 
+from nav_msgs.msg import Odometry
+
 from ahpf_nav_ros.ros import conversions as cv
 from ahpf_nav_ros.ros.mission_node import MissionNode
 from ahpf_nav_ros.ros.parameters import StartupError
-from ros_testing import (domain_id, REPO, ros_env, RosHarness,  # noqa: F401
-                         trained_policy_dir, WAIT_S)
+from ros_testing import (allocate_domain_id, domain_id, fail_waypoint, REPO,  # noqa: F401
+                         ros_env, RosHarness, RosoutLog, trained_policy_dir, wait_until,
+                         WAIT_S)
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -112,3 +115,80 @@ def test_demo_runs_one_atsp_round_and_the_mission_publishes_it(trained_policy_di
     assert 'collisions: 0' in out
     for a, b in zip(want[:-1], want[1:]):
         assert f'{a}->{b}' in out
+
+
+def _odom_at(point, clock):
+    msg = Odometry()
+    msg.header.frame_id = 'odom'
+    msg.header.stamp = clock.now().to_msg()
+    msg.pose.pose = cv.pose_stamped(point[0], point[1], 0.0, 'odom', msg.header.stamp).pose
+    return msg
+
+
+def test_null_cost_leg_is_skipped_and_a_failed_waypoint_left_out(trained_policy_dir,  # noqa: F811
+                                                                 tmp_path):
+    """Waypoint 3 failed training; 2->4 and 4->2 did not converge, so every round through
+    1, 2, 4 has a null leg. The mission plans, skips that leg with a warning, drives the
+    others and completes; it never raises in a callback."""
+    from ahpf_nav_ros.core.policy_set import PolicySet
+
+    policy_dir = fail_waypoint(trained_policy_dir, tmp_path / 'p', 3,
+                               null_legs=[(2, 4), (4, 2)])
+    policy = PolicySet.load(policy_dir)
+    harness = RosHarness(allocate_domain_id(), name='skip_probe')
+    try:
+        log = RosoutLog(harness)
+        path = harness.collect(Path, 'mission/waypoints', LATCHED)
+        goals = harness.collect(PoseStamped, 'goal_pose')
+        reached = harness.collect(UInt32, 'mission_node/reached_count', LATCHED)
+        skipped = harness.collect(UInt32, 'mission_node/skipped_count', LATCHED)
+        odom_pub = harness.publisher(Odometry, 'odom')
+        node = harness.add_node(MissionNode(context=harness.context, parameter_overrides=[
+            Parameter('policy_dir', value=policy_dir), Parameter('start', value='1')]))
+        assert node is not None
+        clock = harness.node.get_clock()
+        centre = {w: np.asarray(policy.workspace.waypoint(w).center) for w in (1, 2, 4)}
+        assert wait_until(lambda: odom_pub.get_subscription_count() > 0)
+        # The robot "drives" by odometry: each goal is answered by a pose on it.
+        odom_pub.publish(_odom_at(centre[1], clock))
+        _, msg = path.wait_for()
+        assert msg is not None
+        order = [policy.waypoint_for(p) for p in cv.points_from_path(msg)]
+        assert order in ([1, 2, 4, 1], [1, 4, 2, 1])
+        first = order[1]
+        _, goal = goals.wait_for()
+        assert goal is not None and policy.waypoint_for(cv.point_from_pose_stamped(goal)) \
+            == first
+        odom_pub.publish(_odom_at(centre[first], clock))
+        # first -> order[2] is null: skipped; the next goal is the start again.
+        _, back = goals.wait_for(lambda g: policy.waypoint_for(
+            cv.point_from_pose_stamped(g)) == 1)
+        assert back is not None
+        assert skipped.wait_for(lambda m: m.data == 1)[1] is not None
+        odom_pub.publish(_odom_at(centre[1], clock))
+        assert reached.wait_for(lambda m: m.data == 3)[1] is not None
+        assert log.wait_for('mission complete (1 leg(s) skipped)') is not None
+        warnings = [line for line in log.lines('mission_node') if 'left out of the tour' in line]
+        assert warnings == ['left out of the tour: waypoint 3 failed training: safety rows '
+                            'infeasible (fabricated by the test)']
+        skip = log.wait_for(f'leg {first}->{order[2]} skipped')
+        assert skip is not None and 'transition cost is null' in skip
+        sent = [policy.waypoint_for(cv.point_from_pose_stamped(g)) for g in goals.snapshot()]
+        assert order[2] not in sent and 3 not in sent
+    finally:
+        harness.close()
+
+
+def test_a_failed_start_or_no_trained_waypoint_is_refused(trained_policy_dir,  # noqa: F811
+                                                          tmp_path, domain_id):  # noqa: F811
+    one = fail_waypoint(trained_policy_dir, tmp_path / 'one', 3)
+    harness = RosHarness(domain_id, name='refuse_probe')
+    try:
+        with pytest.raises(StartupError, match='start: waypoint 3 failed training'):
+            MissionNode(context=harness.context, parameter_overrides=[
+                Parameter('policy_dir', value=one), Parameter('start', value='3')])
+        with pytest.raises(StartupError, match='every selected waypoint failed training'):
+            MissionNode(context=harness.context, parameter_overrides=[
+                Parameter('policy_dir', value=one), Parameter('waypoints', value=[3])])
+    finally:
+        harness.close()

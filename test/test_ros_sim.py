@@ -2,7 +2,7 @@
 
 import math
 
-from geometry_msgs.msg import Twist
+from geometry_msgs.msg import PoseWithCovarianceStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
@@ -136,3 +136,51 @@ def test_rejects_an_initial_pose_inside_an_obstacle(harness):
         SimNode(context=harness.context, namespace='bad', parameter_overrides=[
             Parameter('workspace_file', value=PAPER_WORKSPACE),
             Parameter('initial_pose', value=[2.8, 2.0, 0.0])])
+
+
+def test_drifting_odometry_and_the_amcl_like_fixes(harness):
+    """odom_drift [0.1, 0.2]: 10 % too much translation and 0.2 rad per metre of yaw; the
+    fixes on amcl_pose are the true pose of amcl_delay_s ago, stamped with that time."""
+    _sim(harness, 'drift', initial_pose=[1.0, 1.0, 0.0], odom_drift=[0.1, 0.2],
+         amcl_rate_hz=20.0, amcl_delay_s=0.1)
+    odom = harness.collect(Odometry, '/drift/odom', 100)
+    fixes = harness.collect(PoseWithCovarianceStamped, '/drift/amcl_pose', 100)
+    assert odom.wait_for()[1] is not None and fixes.wait_for()[1] is not None
+    assert _drive(harness, 'drift', cv.twist(0.5, 0.0, 0.0),
+                  lambda: fixes.last() is not None and _pose(fixes.last())[0] > 2.0)
+    # Stop, and wait for a fix taken after the robot came to rest.
+    _, rest = odom.wait_for(lambda m: m.twist.twist.linear.x == 0.0, start=odom.count())
+    rest_stamp = cv.time_to_seconds(rest.header.stamp)
+    _, fix = fixes.wait_for(lambda m: cv.time_to_seconds(m.header.stamp) >= rest_stamp)
+    assert fix is not None and fix.header.frame_id == 'map'
+    x, y, yaw = _pose(fix)
+    # The true robot drove straight along +x (no yaw rate was commanded).
+    assert y == pytest.approx(1.0, abs=1e-9) and yaw == pytest.approx(0.0, abs=1e-9)
+    travelled = x - 1.0
+    # The odometry believes in 1.1 times the distance along a heading that turns by
+    # 0.2 rad per metre the robot travels: an arc of radius 1.1 / 0.2 = 5.5 m.
+    theta = 0.2 * travelled
+    radius = 1.1 / 0.2
+    np.testing.assert_allclose(_pose(rest), [1.0 + radius * math.sin(theta),
+                                             1.0 + radius * (1.0 - math.cos(theta)), theta],
+                               atol=1e-6)
+    # Each fix is stamped when its pose was true: its stamp is one of the odometry stamps.
+    stamps = {cv.time_to_seconds(m.header.stamp) for m in odom.snapshot()}
+    assert all(cv.time_to_seconds(f.header.stamp) in stamps for f in fixes.snapshot()[-5:])
+
+
+def test_stamped_cmd_vel_moves_the_robot(harness):
+    _sim(harness, 'stamped', initial_pose=[1.0, 1.0, 0.0], enable_stamped_cmd_vel=True)
+    odom = harness.collect(Odometry, '/stamped/odom')
+    assert odom.wait_for()[1] is not None
+    pub = harness.publisher(TwistStamped, '/stamped/cmd_vel')
+    assert wait_until(lambda: pub.get_subscription_count() > 0)
+    msg = TwistStamped()
+    msg.header.frame_id = 'base_link'
+    msg.twist = cv.twist(0.5, 0.0, 0.0)
+
+    def step():
+        msg.header.stamp = harness.node.get_clock().now().to_msg()
+        pub.publish(msg)
+        return _pose(odom.last())[0] > 1.3
+    assert wait_until(step, interval=0.02)
