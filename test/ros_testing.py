@@ -21,13 +21,13 @@
 import fcntl
 import json
 import os
-import shutil
 import threading
 import time
 
 import pytest
 
 from ahpf_nav_ros.ros.processes import NodeProcess, ros_environment
+from policy_testing import fail_waypoint  # noqa: F401 (re-exported for the ROS tests)
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PAPER_WORKSPACE = os.path.join(REPO, 'config', 'paper_workspace.yaml')
@@ -300,43 +300,6 @@ def optimised_policy_dir(tmp_path_factory):
         assert any(e['sha256'] != e['initial_sha256'] for e in manifest['waypoints'])
         _trained['qp'] = str(out)
     return _trained['qp']
-
-
-def fail_waypoint(src, dst, wid, error='safety rows infeasible (fabricated by the test)',
-                  null_legs=()):
-    """Copy a policy directory, marking waypoint ``wid`` as failed in training.
-
-    As ``train_policies`` records it: the manifest entry keeps only ``id``, ``status:
-    failed`` and ``error``, the npz files go, and the transition costs into and out of
-    the waypoint are null. ``null_legs``: further ``(a, b)`` transitions set to null in
-    both cost matrices (transitions that did not converge).
-
-    Returns
-    -------
-    str
-        ``dst``.
-    """
-    shutil.copytree(src, dst)
-    path = os.path.join(dst, 'manifest.json')
-    with open(path) as f:
-        manifest = json.load(f)
-    entry = next(e for e in manifest['waypoints'] if e['id'] == wid)
-    for key in ('file', 'sha256', 'initial_file', 'initial_sha256'):
-        name = entry.pop(key)
-        if key.endswith('file') and os.path.exists(os.path.join(dst, name)):
-            os.unlink(os.path.join(dst, name))
-    entry.update(status='failed', error=error)
-    table = manifest['transition_costs']
-    k = table['ids'].index(wid)
-    for kind in ('initial', 'final'):
-        m = table[kind]
-        for i in range(len(m)):
-            m[i][k] = m[k][i] = None
-        for a, b in null_legs:
-            m[table['ids'].index(a)][table['ids'].index(b)] = None
-    with open(path, 'w') as f:
-        json.dump(manifest, f)
-    return str(dst)
 
 
 @pytest.fixture(scope='module')

@@ -491,3 +491,30 @@ def test_optimiser_history_gives_training_curves(paper_policy_dir, tmp_path):
     text = (tmp_path / 'r.md').read_text()
     assert '(../pol' not in text and '](fig/training_curves.png)' in text
     assert '| 1 | 10.000 | 8.000 | 7.500 |' in text
+
+
+def test_a_failed_waypoint_is_printed_unavailable_and_left_out(paper_policy_dir, tmp_path):
+    from policy_testing import fail_waypoint
+
+    copy = fail_waypoint(paper_policy_dir[0], tmp_path / 'pol', 3,
+                         error='safety rows infeasible for goal (1.0, 4.0)')
+    code, out, err = run_main([copy, '--no-rrt', '--json', tmp_path / 'e.json', '--report',
+                               tmp_path / 'r.md', '--vstar-resolution', '0.05',
+                               '--vstar-shifts', '1'])
+    assert code == 0, err
+    assert ('unavailable, left out of every table: waypoint 3 failed training: safety rows '
+            'infeasible for goal (1.0, 4.0)') in out
+    data = json.loads((tmp_path / 'e.json').read_text())
+    assert data['workspace']['ids'] == [1, 2, 4]
+    assert data['unavailable'] == {'3': 'waypoint 3 failed training: safety rows infeasible '
+                                        'for goal (1.0, 4.0)'}
+    # Rows and columns of waypoint 3 are gone; the others are the manifest's numbers.
+    manifest = json.loads((paper_policy_dir[0] / 'manifest.json').read_text())
+    final = matrix(manifest['transition_costs']['final'])[np.ix_([0, 1, 3], [0, 1, 3])]
+    np.testing.assert_array_equal(matrix(data['sets']['centres']['costs']['final']), final)
+    rows = parse_transition_rows(section(out, 'centres'))
+    assert sorted(rows) == ['1->2', '1->4', '2->1', '2->4', '4->1', '4->2']
+    assert [s['id'] for s in data['safety']['waypoints']] == [1, 2, 4]
+    assert sorted(tuple(r['cycle']) for r in data['sets']['centres']['cycles']['rows']) == \
+        [(1, 2, 4), (1, 4, 2)]
+    assert 'waypoint 3 failed training' in (tmp_path / 'r.md').read_text()

@@ -177,6 +177,8 @@ def render_markdown(res, report_path=None):
                   'quoted verbatim from the paper and were computed on its own map with its '
                   'own cost computation: compare orders of magnitude and trends, and use V* '
                   '(the exact optimum on our map) as the yardstick for ours.', '']
+    for reason in (res.get('unavailable') or {}).values():
+        lines += [f'**Unavailable**, left out of every table: {reason}.', '']
     lines += ['Every cost is `J = ∫ α r² + β |u|² dt` with '
               f'α = {ws["alpha"]:g}, β = {ws["beta"]:g}; a transition i → j starts at point i '
               'and follows policy j to point j (row = start, column = goal). V* is the exact '

@@ -13,7 +13,8 @@ The results are one plain dict (numpy arrays for matrices, row = start waypoint,
 goal waypoint, NaN on the diagonal and for failures); :func:`to_jsonable` converts it
 for ``--json`` (NaN becomes ``null``). Layout::
 
-    {'schema', 'created', 'policy_dir', 'workspace': {...}, 'method', 'method_note',
+    {'schema', 'created', 'policy_dir', 'unavailable': {id: reason}, 'workspace': {...},
+     'method', 'method_note',
      'paper_workspace', 'options': {...},
      'sets': {'centres': SET, 'disturbed': SET},
      'safety': {'passed', 'waypoints': [...]}, 'training': {...}, 'optimiser': {...},
@@ -42,7 +43,8 @@ import numpy as np
 from ahpf_nav_ros.core import costs as cost_tables
 from ahpf_nav_ros.core.config import TrainingConfig
 from ahpf_nav_ros.core.errors import PolicyError, WorkspaceError
-from ahpf_nav_ros.core.policy_set import atomic_write, load_policy_file, PolicySet
+from ahpf_nav_ros.core.policy_set import atomic_write, FAILED, load_policy_file, PolicySet
+from ahpf_nav_ros.core.workspace import Workspace
 from ahpf_nav_ros.evaluation import cycles as cycle_tables, paper as paper_tables
 from ahpf_nav_ros.evaluation.baselines import (_stderr, RRT_TRIALS, RRT_VERTICES,
                                                rrt_matrix, v_star_matrix)
@@ -83,6 +85,21 @@ class Evaluation:
     config: TrainingConfig
 
 
+def trained_only(workspace, ids):
+    """``workspace`` with only the waypoints ``ids`` (the same geometry and weights).
+
+    Returns
+    -------
+    Workspace
+        ``workspace`` itself when it has no other waypoint.
+    """
+    if workspace.waypoint_ids == list(ids):
+        return workspace
+    data = workspace.to_dict()
+    data['waypoints'] = [w for w in data['waypoints'] if w['id'] in ids]
+    return Workspace.from_dict(data)
+
+
 def load_initial_policies(directory, manifest):
     """Each waypoint's initial policy (``initial_file``), verified against its sha256.
 
@@ -94,6 +111,7 @@ def load_initial_policies(directory, manifest):
     Returns
     -------
     dict of int -> FatasPolicy
+        Trained waypoints only (a waypoint that failed training has no files).
 
     Raises
     ------
@@ -102,6 +120,8 @@ def load_initial_policies(directory, manifest):
     """
     out = {}
     for entry in manifest['waypoints']:
+        if entry.get('status') == FAILED:
+            continue
         name = entry.get('initial_file')
         if not name:
             raise PolicyError(f'{directory}: the manifest entry of waypoint {entry.get("id")} '
@@ -259,8 +279,8 @@ def _history_labels(history):
 
 def _velocity_timing(policy_set, calls=2000):
     """Median time of one single-point ``PolicySet.velocity`` call, microseconds."""
-    wp = policy_set.workspace.waypoints[0]
-    other = policy_set.workspace.waypoints[-1]
+    wp = policy_set.workspace.waypoint(policy_set.waypoint_ids[0])
+    other = policy_set.workspace.waypoint(policy_set.waypoint_ids[-1])
     p = np.array(other.center, dtype=float) + 0.05
     goal = np.array(wp.center, dtype=float)
     policy_set.velocity(p, goal)
@@ -317,11 +337,21 @@ def evaluate_directory(directory, *, rrt=True, rrt_trials=RRT_TRIALS,
     config, ignored = training_config(directory, manifest)
     initial = load_initial_policies(directory, manifest)
     workspace = policy_set.workspace
-    ids = workspace.waypoint_ids
     table = manifest.get('transition_costs') or {}
-    if list(table.get('ids', [])) != ids:
+    if list(table.get('ids', [])) != workspace.waypoint_ids:
         raise PolicyError(f'{directory}: the manifest transition costs are for waypoints '
-                          f'{table.get("ids")}, the workspace has {ids}')
+                          f'{table.get("ids")}, the workspace has {workspace.waypoint_ids}')
+    unavailable = {w: policy_set.unavailable_reason(w) for w in workspace.waypoint_ids
+                   if not policy_set.available(w)}
+    if not policy_set.waypoint_ids:
+        raise PolicyError(f'{directory}: no waypoint was trained, nothing to evaluate ('
+                          + '; '.join(unavailable.values()) + ')')
+    for reason in unavailable.values():
+        log(f'{reason}: unavailable, left out of every table')
+    # Every table is over the trained waypoints: rows and columns of the others go.
+    keep = np.ix_(*[[workspace.waypoint_ids.index(w) for w in policy_set.waypoint_ids]] * 2)
+    workspace = trained_only(workspace, policy_set.waypoint_ids)
+    ids = workspace.waypoint_ids
     paper = paper_tables.is_paper_workspace(workspace)
     options = {'rrt': bool(rrt), 'rrt_trials': int(rrt_trials),
                'rrt_vertices': int(rrt_vertices), 'rrt_range': rrt_range, 'seed': int(seed),
@@ -332,9 +362,10 @@ def evaluate_directory(directory, *, rrt=True, rrt_trials=RRT_TRIALS,
 
     sets = {}
     centres = cost_tables.waypoint_points(workspace)
-    _, c_init = policy_set.transition_costs('initial')
-    _, c_final = policy_set.transition_costs('final')
-    status = {k: np.array(table.get(f'{k}_status', np.full((len(ids),) * 2, -1)))
+    c_init = policy_set.transition_costs('initial')[1][keep]
+    c_final = policy_set.transition_costs('final')[1][keep]
+    full = (len(policy_set.workspace.waypoint_ids),) * 2
+    status = {k: np.array(table.get(f'{k}_status', np.full(full, -1)))[keep]
               for k in ('initial', 'final')}
     sets['centres'] = evaluate_set(
         'centres', workspace, ids, centres, 'the region centres (costs from the manifest)',
@@ -356,6 +387,8 @@ def evaluate_directory(directory, *, rrt=True, rrt_trials=RRT_TRIALS,
     history, labels = {}, {}
     per_waypoint = []
     for entry in entries:
+        if entry['id'] in unavailable:
+            continue
         stats = entry.get('stats') or {}
         s = dict(entry.get('safety') or {})
         s['id'] = entry['id']
@@ -380,6 +413,7 @@ def evaluate_directory(directory, *, rrt=True, rrt_trials=RRT_TRIALS,
         'manifest_created': manifest.get('created'),
         'manifest_sha256': hashlib.sha256(
             json.dumps(manifest, sort_keys=True).encode()).hexdigest(),
+        'unavailable': unavailable,
         'workspace': {'name': workspace.name, 'ids': ids, 'alpha': workspace.alpha,
                       'beta': workspace.beta, 'robot_radius': workspace.robot_radius,
                       'bounds': list(workspace.bounds)},

@@ -272,6 +272,8 @@ def results_text(res):
     out = [f'policy directory {res["policy_dir"]}: workspace {ws["name"]}, waypoints '
            f'{ws["ids"]}, alpha {ws["alpha"]:g}, beta {ws["beta"]:g}',
            f'method {res["method"]!r}: {res["method_note"]}']
+    for reason in (res.get('unavailable') or {}).values():
+        out.append(f'unavailable, left out of every table: {reason}')
     if res['paper_workspace']:
         out.append('paper workspace (same waypoint ids, centres and weights): the paper\'s '
                    'published numbers are printed beside ours; its map and cost computation '
