@@ -171,6 +171,9 @@ class Soak:
         self.nodes = {}
         self.counter = 0
         self.restarts_survived = 0    # deliberate stops that exited 0, then started again
+        self.delays = []              # receipt - stamp of each odom_raw sample, s
+        self.gaps = []                # stamp intervals of odom_raw, s
+        self.last_stamp = None
 
     # ------------------------------------------------------------------ ROS side
 
@@ -211,6 +214,16 @@ class Soak:
         rclpy.try_shutdown()
 
     def _on_odom(self, msg):
+        # Delivery figures for the late-odometry question: the age of each sample at
+        # receipt (transport and this executor), and the gap between consecutive stamps
+        # (the simulator's own timer: a stalled process shows here, not in the age).
+        now = time.time()
+        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        with self.lock:
+            self.delays.append(now - stamp)
+            if self.last_stamp is not None:
+                self.gaps.append(stamp - self.last_stamp)
+            self.last_stamp = stamp
         tw = msg.twist.twist
         self.moving = tw.linear.x != 0.0 or tw.linear.y != 0.0 or tw.angular.z != 0.0
         with self.lock:
@@ -464,8 +477,21 @@ class Soak:
                 self.failures.append(f'{s["name"]} grew {s["rss_growth_mib"]:.1f} MiB')
         if self.counts['collisions']:
             self.failures.append(f'{self.counts["collisions"]} collision(s)')
+        import numpy as np
+
+        delays, gaps = np.array(self.delays), np.array(self.gaps)
+        delivery = {
+            'samples': int(delays.size),
+            'age_p50_ms': float(np.percentile(delays, 50) * 1e3) if delays.size else None,
+            'age_p99_ms': float(np.percentile(delays, 99) * 1e3) if delays.size else None,
+            'age_max_ms': float(delays.max() * 1e3) if delays.size else None,
+            'age_over_0_5_s': int(np.sum(delays > 0.5)),
+            'stamp_gap_max_ms': float(gaps.max() * 1e3) if gaps.size else None,
+            'stamp_gaps_over_0_1_s': int(np.sum(gaps > 0.1)),
+        }
         return {
             'minutes': args.minutes, 'wall_s': wall, 'policy_dir': self.policy_dir,
+            'odom_delivery': delivery,
             'legs_completed': self.counts['reached'], 'legs_refused': self.counts['skipped'],
             'goals_rejected_by_planner': rejected, 'faults': self.faults,
             'collisions': self.counts['collisions'],
@@ -482,6 +508,12 @@ def print_report(res):
           f'{res["goals_rejected_by_planner"]}; collisions {res["collisions"]}; restarts '
           f'survived {res["restarts_survived"]}')
     print('faults injected: ' + ', '.join(f'{k} {v}' for k, v in res['faults'].items()))
+    d = res['odom_delivery']
+    if d['samples']:
+        print(f'odom_raw (sim_node -> this process): {d["samples"]} samples, age at receipt '
+              f'p50 {d["age_p50_ms"]:.2f} / p99 {d["age_p99_ms"]:.2f} / max '
+              f'{d["age_max_ms"]:.1f} ms, {d["age_over_0_5_s"]} over 0.5 s; stamp gaps max '
+              f'{d["stamp_gap_max_ms"]:.1f} ms, {d["stamp_gaps_over_0_1_s"]} over 0.1 s')
     for s in res['processes']:
         growth = s['rss_growth_mib']
         print(f'  {s["name"]:13s} lived {s["lived_s"]:7.0f} s, RSS '

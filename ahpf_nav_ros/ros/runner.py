@@ -1,5 +1,6 @@
 """The ``main()`` shared by the nodes, and policy loading with start-up error reporting."""
 
+import gc
 import signal
 
 import rclpy
@@ -87,6 +88,10 @@ def run_node(node_class, args=None):
             name = getattr(node_class, 'DEFAULT_NAME', node_class.__name__)
             rclpy.logging.get_logger(name).fatal(f'cannot start: {exc}')
             return 1
+        # Everything built so far (the policy, the workspace, numba's kernels) lives as
+        # long as the process: out of the collector's sight, a full collection has only
+        # the few objects made since to scan, so its pauses stay short.
+        gc.freeze()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         # Python runs signal handlers between bytecodes only, never inside rcl_wait: the
