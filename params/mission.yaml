@@ -10,4 +10,7 @@ mission_node:
     transition_costs: final      # final (trained) | initial
     global_frame: map
     odom_frame: odom
+    localisation: odom           # odom | amcl_pose, as for the planner
     odom_to_global: [0.0, 0.0, 0.0]
+    amcl_max_travel_m: 1.0
+    amcl_timeout_s: 0.0

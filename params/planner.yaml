@@ -13,4 +13,9 @@ planner_node:
     lookahead_offset: 0.02       # m; diff_drive controlled point ahead of the axle (< goal_tolerance)
     global_frame: map            # frame of goals and of the policy's workspace
     odom_frame: odom             # the only odometry frame accepted
-    odom_to_global: [0.0, 0.0, 0.0]   # [x m, y m, yaw rad] of odom_frame in global_frame
+    localisation: odom           # odom | amcl_pose (odometry corrected by AMCL's amcl_pose)
+    odom_to_global: [0.0, 0.0, 0.0]   # localisation odom: [x m, y m, yaw rad] of odom_frame in global_frame
+    amcl_max_travel_m: 1.0       # amcl_pose: odometry travel after the last fix that makes it stale
+    amcl_timeout_s: 0.0          # amcl_pose: age that makes the last fix stale; 0 = no limit
+    enable_stamped_cmd_vel: false   # true: cmd_vel is TwistStamped, as Nav2 Jazzy
+    base_frame: base_link        # frame_id of a stamped cmd_vel

@@ -9,3 +9,8 @@ sim_node:
     base_frame: base_link
     cmd_timeout_s: 0.5           # s; an older cmd_vel is replaced by zero
     collision_check_step: 0.01   # m; spacing of the collision checks along a step
+    enable_stamped_cmd_vel: false   # true: subscribe TwistStamped
+    odom_drift: [0.0, 0.0]       # [scale_error, yaw_drift rad/m]; [0, 0]: odometry is the truth
+    amcl_rate_hz: 0.0            # Hz of AMCL-like fixes on amcl_pose; 0: none
+    amcl_delay_s: 0.1            # s; age and stamp of each fix
+    map_frame: map               # frame_id of amcl_pose

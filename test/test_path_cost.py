@@ -111,7 +111,7 @@ def test_segment_ending_at_goal_costs_v_star(alpha, beta):
 
 
 def test_paper_free_space_example():
-    # DESIGN.md: a 3 m move with alpha = beta = 0.5 costs 4.5.
+    # In free space V* = sqrt(alpha beta) r^2: a 3 m move with alpha = beta = 0.5 costs 4.5.
     assert segment_cost([1.0, 1.0], [4.0, 1.0], [4.0, 1.0], 0.5, 0.5) == pytest.approx(4.5)
 
 

@@ -43,7 +43,7 @@ from ompl import util as ou
 from ..core.path_cost import free_space_integral_xy, polyline_cost, segment_integral_xy
 
 DEFAULT_RANGE = 0.4
-"""Maximum edge length of the tree, metres (the setting DESIGN.md was measured with)."""
+"""Maximum edge length of the tree, metres (that of the paper-map figures, docs/results.md)."""
 
 PAPER_VERTICES = 700
 """Tree size of the paper's protocol (Tables V-VI)."""
