@@ -52,24 +52,32 @@ def _gc_probe():
     return pauses
 
 
+class Recorder:
+    """Age at the callback and callback time of every sample on ``bench_odom``."""
+
+    def __init__(self, node):
+        from nav_msgs.msg import Odometry
+
+        from ahpf_nav_ros.ros import qos
+
+        self.ages, self.calls = [], []
+        node.create_subscription(Odometry, 'bench_odom', self._on_odom, qos.SENSOR_QOS)
+
+    def _on_odom(self, msg):
+        now = time.time()
+        self.ages.append(now - (msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec))
+        self.calls.append(now)
+
+
 def subscriber(seconds):
     """Receive ``bench_odom`` for ``seconds``; return the figures (this process)."""
     import rclpy
-    from nav_msgs.msg import Odometry
     from rclpy.executors import SingleThreadedExecutor
 
-    from ahpf_nav_ros.ros import qos
-
     pauses = _gc_probe()
-    ages, calls = [], []
     rclpy.init()
     node = rclpy.create_node('bench_sub')
-
-    def on_odom(msg):
-        now = time.time()
-        ages.append(now - (msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec))
-        calls.append(now)
-    node.create_subscription(Odometry, 'bench_odom', on_odom, qos.SENSOR_QOS)
+    recorder = Recorder(node)
     nodes = [node]
     executor = SingleThreadedExecutor()
     for n in nodes:
@@ -82,7 +90,7 @@ def subscriber(seconds):
     for n in nodes:
         n.destroy_node()
     rclpy.try_shutdown()
-    return figures(ages, calls, pauses)
+    return figures(recorder.ages, recorder.calls, pauses)
 
 
 def _spin_cpu(seconds):
@@ -159,17 +167,11 @@ def both(seconds, rate):
     from ahpf_nav_ros.ros import qos
 
     pauses = _gc_probe()
-    ages, calls = [], []
     rclpy.init()
     sub_node = rclpy.create_node('bench_sub')
     pub_node = rclpy.create_node('bench_pub')
     busy = rclpy.create_node('bench_busy')
-
-    def on_odom(msg):
-        now = time.time()
-        ages.append(now - (msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec))
-        calls.append(now)
-    sub_node.create_subscription(Odometry, 'bench_odom', on_odom, qos.SENSOR_QOS)
+    recorder = Recorder(sub_node)
     pub = pub_node.create_publisher(Odometry, 'bench_odom', qos.DEFAULT_QOS)
     busy.create_timer(0.2, lambda: _spin_cpu(0.05))
     executor = MultiThreadedExecutor(num_threads=2)
@@ -191,7 +193,7 @@ def both(seconds, rate):
     for n in (sub_node, pub_node, busy):
         n.destroy_node()
     rclpy.try_shutdown()
-    return figures(ages, calls, pauses)
+    return figures(recorder.ages, recorder.calls, pauses)
 
 
 def main(argv=None):
