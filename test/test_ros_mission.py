@@ -190,5 +190,10 @@ def test_a_failed_start_or_no_trained_waypoint_is_refused(trained_policy_dir,  #
         with pytest.raises(StartupError, match='every selected waypoint failed training'):
             MissionNode(context=harness.context, parameter_overrides=[
                 Parameter('policy_dir', value=one), Parameter('waypoints', value=[3])])
+        with pytest.raises(StartupError, match=r'loop: true needs at least two waypoints; '
+                           r'trained among those selected: \[1\]'):
+            MissionNode(context=harness.context, parameter_overrides=[
+                Parameter('policy_dir', value=one), Parameter('waypoints', value=[1, 3]),
+                Parameter('loop', value=True)])
     finally:
         harness.close()

@@ -199,6 +199,9 @@ class MissionNode(Node):
         if not selected:
             raise StartupError('no waypoint to visit: every selected waypoint failed '
                                'training')
+        if self._loop and len(selected) < 2:
+            raise StartupError(f'loop: true needs at least two waypoints; trained among '
+                               f'those selected: {selected}')
         if self._start != 'nearest':
             try:
                 start = int(self._start)
