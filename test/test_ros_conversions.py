@@ -93,8 +93,8 @@ def test_path_round_trip_and_headings():
     assert all(p.header.frame_id == 'map' for p in msg.poses)
 
 
-def _odom(x, y, yaw, frame='odom', stamp=None):
-    msg = Odometry()
+def _stamped_pose(msg, x, y, yaw, frame, stamp):
+    """``msg`` (Odometry or PoseWithCovarianceStamped) with a planar pose and header."""
     msg.header.frame_id = frame
     if stamp is not None:
         msg.header.stamp = cv.seconds_to_time(stamp)
@@ -102,6 +102,10 @@ def _odom(x, y, yaw, frame='odom', stamp=None):
     msg.pose.pose.position.y = y
     msg.pose.pose.orientation = cv.quaternion_from_yaw(yaw)
     return msg
+
+
+def _odom(x, y, yaw, frame='odom', stamp=None):
+    return _stamped_pose(Odometry(), x, y, yaw, frame, stamp)
 
 
 def test_odometry_input_frames_offset_and_age():
@@ -123,13 +127,7 @@ def test_odometry_input_frames_offset_and_age():
 
 
 def _fix(x, y, yaw, stamp, frame='map'):
-    msg = PoseWithCovarianceStamped()
-    msg.header.frame_id = frame
-    msg.header.stamp = cv.seconds_to_time(stamp)
-    msg.pose.pose.position.x = x
-    msg.pose.pose.position.y = y
-    msg.pose.pose.orientation = cv.quaternion_from_yaw(yaw)
-    return msg
+    return _stamped_pose(PoseWithCovarianceStamped(), x, y, yaw, frame, stamp)
 
 
 def test_invert_se2():
