@@ -18,9 +18,9 @@ Publishes
     ``~/goal_reached`` (std_msgs/Bool, transient local, depth 1): ``False`` when a goal is
     accepted or rejected, ``True`` once the robot is within ``goal_tolerance`` of it.
     ``~/predicted_path`` (nav_msgs/Path, transient local, depth 1): the streamline of the
-    field from the robot to the goal, computed on a thread of its own after a goal is
-    accepted (from the first odometry after it), for RViz; the first command never
-    waits for it.
+    field from the robot to the goal, for RViz: computed on a thread of its own when a
+    goal is accepted, from the latest pose (or the first one after the goal, if none
+    has arrived yet); the first command never waits for it.
 
 Control
     The field is evaluated at the controlled point — the robot position (holonomic) or a
