@@ -39,8 +39,9 @@ from ahpf_nav_ros.core import map_suite, pipeline
 from ahpf_nav_ros.core.basis import build_basis
 from ahpf_nav_ros.core.policy_set import PolicySet
 from ahpf_nav_ros.core.rollout import LEFT_WORKSPACE, TIMED_OUT, policy_field, rollout
-from ahpf_nav_ros.evaluation.report import v_star_matrix, write_json
-from ahpf_nav_ros.evaluation.tables import ratio_stats
+from ahpf_nav_ros.evaluation.baselines import v_star_matrix
+from ahpf_nav_ros.evaluation.cycles import ratio_stats
+from ahpf_nav_ros.evaluation.results import write_json
 
 COLUMNS = [('map', 10, 's'), ('kind', 7, 's'), ('size m', 9, 's'), ('r m', 4, '.2f'),
            ('bound m', 7, '.1f'), ('holes', 5, 'd'), ('panels', 6, 'd'),

@@ -1,37 +1,117 @@
-"""Training time per waypoint against the number of panels and of RBF centres.
+"""Training time per waypoint against the boundary length, 30 m to ~500 m.
 
-Shows how the cost of the initial (safe) policy and of one optimiser round grows with
-the map (panels ~ boundary length / panel_length) and with the goal parametrisation.
+Each site is a rectangular hall with rows of racks (0.8 m deep, aisles of 2 m), drawn
+here so the boundary grows in steps: 8 x 6 m with 2 racks (~30 m of boundary) up to a
+30 x 50 m warehouse with 16 racks (~500 m, 16 holes). One waypoint per site (the first,
+in an aisle) is trained with the trainer's defaults; the table gives the panels, the
+time of the safe initial policy (basis, QP, cutting planes), of the optimiser, and the
+worst dense margin, so it says which part grows how.
 
-    .venv/bin/python benchmarks/bench_training.py [--waypoint 4] [--method initial|qp]
+    .venv/bin/python benchmarks/bench_training.py                     # every size
+    .venv/bin/python benchmarks/bench_training.py --sizes 30,70 --method initial
+    .venv/bin/python benchmarks/bench_training.py --sizes 500 --dask 2   # all waypoints
+
+``--dask N`` trains every waypoint of the largest site on a local Dask cluster of N
+single-threaded workers and prints the wall time beside the one-process sum.
 """
 
 import argparse
+import sys
+import tempfile
 import time
 
 from ahpf_nav_ros.core.config import TrainingConfig
-from ahpf_nav_ros.core.pipeline import train_waypoint
+from ahpf_nav_ros.core.pipeline import train_waypoint, train_workspace
 from ahpf_nav_ros.core.workspace import Workspace
+
+#: (nominal boundary m, hall width m, hall height m, racks per row, rows, rack length m)
+SITES = {
+    30: (6.0, 4.5, 1, 1, 3.0),
+    70: (12.0, 8.0, 2, 2, 4.0),
+    150: (20.0, 12.0, 3, 3, 5.0),
+    300: (30.0, 30.0, 3, 4, 8.0),
+    500: (30.0, 50.0, 2, 8, 10.0),
+}
+
+
+def rack_site(width, height, per_row, rows, length, waypoints=4):
+    """A hall with ``rows`` x ``per_row`` racks, as the polygon form of a workspace.
+
+    Racks run along x, 0.8 m deep, with 2 m aisles between the rows; waypoints sit in
+    the aisles, 0.4 x 0.4 m. Metres.
+    """
+    depth, aisle = 0.8, 2.0
+    obstacles = []
+    gap_x = (width - per_row * length) / (per_row + 1)
+    pitch = (height - aisle) / rows
+    for r in range(rows):
+        y0 = aisle + r * pitch
+        for c in range(per_row):
+            x0 = gap_x + c * (length + gap_x)
+            obstacles.append([[x0, y0], [x0 + length, y0], [x0 + length, y0 + depth],
+                              [x0, y0 + depth]])
+    centres = []
+    for k in range(waypoints):
+        r = k % (rows + 1)
+        y = 1.0 if r == 0 else aisle + (r - 1) * pitch + depth + 0.5 * (pitch - depth)
+        x = 1.0 if (k // (rows + 1)) % 2 == 0 else width - 1.0
+        centres.append([round(x, 3), round(min(y, height - 0.6), 3)])
+    return {'name': f'racks_{width:g}x{height:g}', 'robot_radius': 0.2,
+            'boundary': [[0, 0], [width, 0], [width, height], [0, height]],
+            'obstacles': obstacles,
+            'waypoints': [{'id': i + 1, 'center': c, 'size': [0.4, 0.4]}
+                          for i, c in enumerate(centres)]}
+
+
+def site(size):
+    """The workspace of a nominal boundary length (a key of :data:`SITES`)."""
+    return Workspace.from_dict(rack_site(*SITES[size]))
+
+
+def time_one(ws, config):
+    """Train the first waypoint; seconds of the initial policy and of the rest."""
+    t0 = time.perf_counter()
+    _, _, info = train_waypoint(ws, ws.waypoint_ids[0], config, log=lambda m: None)
+    total = time.perf_counter() - t0
+    initial = info['initial']['time_s']
+    return info, initial, total
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--config', default='config/paper_workspace.yaml')
-    parser.add_argument('--waypoint', type=int, default=4)
-    parser.add_argument('--method', default='initial', choices=('initial', 'qp', 'pgd'))
+    parser.add_argument('--sizes', default=','.join(map(str, SITES)),
+                        help='nominal boundary lengths to run (of %s)' % list(SITES))
+    parser.add_argument('--method', default=None, choices=('initial', 'qp', 'pgd'),
+                        help='default: the trainer\'s default')
+    parser.add_argument('--dask', type=int, default=0,
+                        help='also train every waypoint of the largest size on a local '
+                             'Dask cluster of this many workers')
     args = parser.parse_args(argv)
-    ws = Workspace.from_yaml(args.config)
-    quiet = dict(log=lambda message: None)
-    train_waypoint(ws, args.waypoint, TrainingConfig(method='initial'), **quiet)  # compile
-    print(f'{"panel_length":>12} {"rbf_grid":>8} {"K":>5} {"time s":>8} {"margin":>8}')
-    for panel_length, grid in ((0.5, 3), (0.35, 3), (0.25, 3), (0.18, 3), (0.25, 2),
-                               (0.25, 4)):
-        cfg = TrainingConfig(panel_length=panel_length, rbf_grid=grid, method=args.method,
-                             iterations=1)
-        t0 = time.perf_counter()
-        _, _, info = train_waypoint(ws, args.waypoint, cfg, **quiet)
-        print(f'{panel_length:>12.2f} {grid:>8} {info["basis_size"]:>5} '
-              f'{time.perf_counter() - t0:>8.2f} {info["safety"]["worst_margin"]:>+8.4f}')
+    sizes = [int(s) for s in args.sizes.split(',')]
+    config = TrainingConfig() if args.method is None else TrainingConfig(method=args.method)
+    # compile the kernels outside the timings
+    train_waypoint(site(30), 1, TrainingConfig(method='initial'), log=lambda m: None)
+    print(f'method {config.method}, one waypoint per site, one process')
+    head = (f'{"nominal":>7} {"boundary m":>10} {"holes":>5} {"panels":>6} '
+            f'{"initial s":>9} {"optimise s":>10} {"total s":>8} {"margin":>8}')
+    print(head)
+    for size in sizes:
+        ws = site(size)
+        free = ws.free_space
+        length = free.exterior.length + sum(r.length for r in free.interiors)
+        info, initial, total = time_one(ws, config)
+        print(f'{size:>7} {length:>10.1f} {len(free.interiors):>5} {info["basis_size"]:>6} '
+              f'{initial:>9.1f} {total - initial:>10.1f} {total:>8.1f} '
+              f'{info["safety"]["worst_margin"]:>+8.4f}', flush=True)
+    if args.dask:
+        ws = site(max(sizes))
+        with tempfile.TemporaryDirectory() as out:
+            t0 = time.perf_counter()
+            train_workspace(ws, out, config=config, jobs=args.dask, dask_local=True,
+                            log=lambda m: print(m, file=sys.stderr) if 'Dask' in m else None)
+            wall = time.perf_counter() - t0
+        print(f'every waypoint ({len(ws.waypoints)}) of the {max(sizes)} m site on a '
+              f'{args.dask}-worker Dask LocalCluster: {wall:.0f} s wall')
     return 0
 
 

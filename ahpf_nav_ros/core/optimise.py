@@ -438,7 +438,7 @@ def _cyclic_projection(W, rows, sweeps):
     """Eq. 26-27: project onto each violated half-space in turn, for a few sweeps.
 
     This returns a feasible point of the intersection (if the sweeps suffice) but, as
-    DESIGN.md notes, not the orthogonal projection (Dykstra's method would be).
+    docs/method.md notes, not the orthogonal projection (Dykstra's method would be).
     """
     normals, offsets = rows
     norms2 = np.sum(normals * normals, axis=1)

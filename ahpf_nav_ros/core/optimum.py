@@ -1,4 +1,4 @@
-"""The exact optimal cost-to-go V* by fast marching (DESIGN.md section 2).
+"""The exact optimal cost-to-go V* by fast marching (see docs/method.md).
 
 For dynamics ``p' = u`` and running cost ``alpha r^2 + beta |u|^2`` with
 ``r = |p - p_d|``, the optimal control is ``u* = -grad V* / (2 beta)`` and V* solves the

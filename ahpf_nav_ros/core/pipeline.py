@@ -371,10 +371,10 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
     _, c_final, s_final = cost_tables.transition_costs(workspace, final, config)
     atsp = {'cycle': [], 'cost': None}
     if len(trained) >= 2:
-        from ahpf_nav_ros.core.tsp import solve_atsp_cycle
+        from ahpf_nav_ros.core.tsp import penalised, solve_atsp_cycle
 
         rows = [ids.index(wid) for wid in trained]
-        order, cycle_cost = solve_atsp_cycle(_penalised(c_final[np.ix_(rows, rows)]))
+        order, cycle_cost = solve_atsp_cycle(penalised(c_final[np.ix_(rows, rows)]))
         atsp = {'cycle': [trained[k] for k in order], 'cost': float(cycle_cost)}
     elif trained:
         atsp = {'cycle': list(trained), 'cost': 0.0}
@@ -419,14 +419,3 @@ def _commit(out_dir, blobs, manifest):
                 os.unlink(os.path.join(out_dir, name))
             except OSError:
                 pass
-
-
-def _penalised(costs):
-    """Replace failed (NaN) transitions by a large cost so the ATSP avoids them."""
-    out = np.array(costs, dtype=float)
-    off = ~np.eye(len(out), dtype=bool)
-    finite = out[off & np.isfinite(out)]
-    big = 10.0 * (finite.max() if finite.size else 1.0) * len(out)
-    out[off & ~np.isfinite(out)] = big
-    np.fill_diagonal(out, 0.0)
-    return out

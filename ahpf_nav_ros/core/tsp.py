@@ -85,6 +85,26 @@ def _check_order(n, order, what):
     return order
 
 
+def penalised(costs):
+    """Failed (NaN) transitions replaced by a large cost, zero diagonal, for the ATSP.
+
+    Parameters
+    ----------
+    costs : array_like, shape (n, n)
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+    """
+    out = np.array(costs, dtype=float)
+    off = ~np.eye(len(out), dtype=bool)
+    finite = out[off & np.isfinite(out)]
+    big = 10.0 * (finite.max() if finite.size else 1.0) * max(len(out), 1)
+    out[off & ~np.isfinite(out)] = big
+    np.fill_diagonal(out, 0.0)
+    return out
+
+
 def cycle_cost(costs, order):
     """Cost of the closed tour visiting ``order`` and returning to ``order[0]``.
 
