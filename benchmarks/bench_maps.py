@@ -160,10 +160,13 @@ def random_trajectories(entry, policy_set, trials, seed):
             continue
         wp = ws.waypoint(wid)
         goals = rng.uniform(wp.lower, wp.upper, size=(len(rows), 2))
-        res = rollout(policy_field(policy_set.policy(wid), goals), starts[rows], goals,
+        # the numpy reference integrator in 2 cm steps, independent of the trainer's
+        # adaptive kernel, judged on the map's cells at every step
+        policy = policy_set.policy(wid)
+        res = rollout(policy_field(policy, goals), starts[rows], goals,
                       ws.alpha, ws.beta, contains=lambda p: ~collides(p),
-                      max_time=config.rollout_max_time, max_step=config.rollout_max_step,
-                      max_dt=config.rollout_max_dt, tolerance=config.rollout_tolerance)
+                      max_time=config.rollout_max_time, max_step=0.02, max_dt=0.05,
+                      tolerance=config.rollout_tolerance, tail=policy.speed_law)
         out = np.flatnonzero(res.status == LEFT_WORKSPACE)
         left += len(out)
         timed_out += int(np.sum(res.status == TIMED_OUT))
