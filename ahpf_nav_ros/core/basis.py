@@ -4,9 +4,12 @@ Every boundary ring of the (inflated) free space is split into panels of length 
 ``h``. Each non-goal basis function is a uniform-strength line source on a copy of one
 panel pushed outward by ``delta`` and shortened at both ends,
 ``phi_k(p) = (1/L) int_0^L ln ||p - q(s)|| ds``, or (selectable) a point source
-``ln ||p - c_k||`` at the offset panel midpoint. This module holds the geometry and a
-plain-numpy reference of the potentials and gradients; :mod:`kernels` has the compiled
-versions used in rollouts.
+``ln ||p - c_k||`` at the offset panel midpoint. Sources carry no circulation: with
+them alone the field cannot change which side of a hole a route takes. So the basis may
+also hold one point vortex per hole, ``theta_i(p) = atan2(y - c_y, x - c_x)`` around a
+centre ``c_i`` inside the hole, appended after the ``K`` panel columns. This module holds
+the geometry and a plain-numpy reference of the potentials and gradients; :mod:`kernels`
+has the compiled versions used in rollouts.
 """
 
 from dataclasses import dataclass
@@ -108,24 +111,75 @@ def boundary_panels(rings, panel_length):
     return Panels(starts, tangents, normals, np.array(lengths))
 
 
+def vortex_gradient(points, centres):
+    """Gradients of the vortex angles ``grad theta_i(p) = (-(y - c_y), x - c_x) / |p - c|^2``.
+
+    ``theta_i`` is the angle of ``p`` around ``c_i`` (counter-clockwise positive); its
+    gradient is single-valued, harmonic and divergence-free away from ``c_i``, with
+    circulation ``2 pi`` around any curve enclosing ``c_i``. In the field
+    ``u = -(p - g) - r^2 sum w grad phi``, a positive weight turns the flow clockwise.
+
+    Parameters
+    ----------
+    points : array_like, shape (N, 2)
+        Metres.
+    centres : ndarray, shape (H, 2)
+        Vortex centres, metres.
+
+    Returns
+    -------
+    ndarray, shape (N, H, 2)
+        1/m.
+    """
+    pts = np.atleast_2d(np.asarray(points, dtype=float))
+    rel = pts[:, None, :] - np.asarray(centres, dtype=float).reshape(-1, 2)[None, :, :]
+    d2 = np.sum(rel * rel, axis=2)
+    return np.stack([-rel[..., 1], rel[..., 0]], axis=-1) / d2[..., None]
+
+
 @dataclass(frozen=True)
 class HarmonicBasis:
     """The non-goal harmonic basis functions of one workspace.
+
+    Columns ``0 .. K - 1`` are the sources, ``K .. K + H - 1`` the vortices.
 
     Attributes
     ----------
     kind : str
         ``'panel'`` or ``'point'``.
     sources : Panels
-        The source copies (panels pushed outward and trimmed). For point sources only
-        ``sources.midpoints`` matter.
+        The ``K`` source copies (panels pushed outward and trimmed). For point sources
+        only ``sources.midpoints`` matter.
+    vortices : ndarray, shape (H, 2)
+        Centres of the point vortices, one inside each hole of the free space, metres;
+        ``(0, 2)`` for a basis without circulation.
     """
 
     kind: str
     sources: Panels
+    vortices: np.ndarray = None
+
+    def __post_init__(self):
+        v = np.zeros((0, 2)) if self.vortices is None else self.vortices
+        object.__setattr__(self, 'vortices',
+                           np.ascontiguousarray(np.asarray(v, dtype=float).reshape(-1, 2)))
 
     def __len__(self):
+        return len(self.sources) + len(self.vortices)
+
+    @property
+    def n_sources(self):
+        """``K``, the number of source columns (the vortex columns follow them)."""
         return len(self.sources)
+
+    @property
+    def n_vortices(self):
+        """``H``, the number of vortex columns."""
+        return len(self.vortices)
+
+    def with_vortices(self, centres):
+        """The same sources with the given vortex centres, shape (H, 2)."""
+        return HarmonicBasis(self.kind, self.sources, centres)
 
     @property
     def kind_code(self):
@@ -158,21 +212,27 @@ class HarmonicBasis:
         return cls(kind, sources)
 
     def to_arrays(self):
-        """Arrays for saving, keyed by name."""
+        """Arrays for saving, keyed by name (``vortex_centres`` only when ``H > 0``)."""
         s = self.sources
-        return {'basis_kind': np.array(self.kind_code), 'source_starts': s.starts,
-                'source_tangents': s.tangents, 'source_normals': s.normals,
-                'source_lengths': s.lengths}
+        out = {'basis_kind': np.array(self.kind_code), 'source_starts': s.starts,
+               'source_tangents': s.tangents, 'source_normals': s.normals,
+               'source_lengths': s.lengths}
+        if self.n_vortices:
+            # only when present, so that files without circulation keep their bytes
+            out['vortex_centres'] = self.vortices
+        return out
 
     @classmethod
     def from_arrays(cls, arrays):
-        """Inverse of :meth:`to_arrays`."""
+        """Inverse of :meth:`to_arrays`; files without ``vortex_centres`` have ``H = 0``."""
         code = int(arrays['basis_kind'])
         kind = {v: k for k, v in KIND_CODES.items()}[code]
+        vortices = (np.asarray(arrays['vortex_centres'], float) if 'vortex_centres' in arrays
+                    else None)
         return cls(kind, Panels(np.asarray(arrays['source_starts'], float),
                                 np.asarray(arrays['source_tangents'], float),
                                 np.asarray(arrays['source_normals'], float),
-                                np.asarray(arrays['source_lengths'], float)))
+                                np.asarray(arrays['source_lengths'], float)), vortices)
 
     def _local(self, points):
         pts = np.atleast_2d(np.asarray(points, dtype=float))
@@ -188,14 +248,24 @@ class HarmonicBasis:
     def potential(self, points):
         """Basis potentials ``phi_k(p)`` (numpy reference).
 
+        The vortex columns are the angles ``atan2(y - c_y, x - c_x)`` in ``(-pi, pi]``:
+        multivalued around their centre, so the branch cut (the ray ``x < c_x`` from the
+        centre) jumps by ``2 pi``; their gradients are single-valued.
+
         Parameters
         ----------
         points : array_like, shape (N, 2)
 
         Returns
         -------
-        ndarray, shape (N, K)
+        ndarray, shape (N, K + H)
         """
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        rel = pts[:, None, :] - self.vortices[None, :, :]
+        angles = np.arctan2(rel[..., 1], rel[..., 0])
+        return np.concatenate([self._source_potential(pts), angles], axis=1)
+
+    def _source_potential(self, points):
         x, y = self._local(points)
         if self.kind == 'point':
             return 0.5 * np.log(x * x + y * y)
@@ -219,7 +289,8 @@ class HarmonicBasis:
 
         Returns
         -------
-        ndarray, shape (N, K, 2)
+        ndarray, shape (N, K + H, 2)
+            1/m; the vortex columns are :func:`vortex_gradient`.
         """
         x, y = self._local(points)
         s = self.sources
@@ -230,7 +301,10 @@ class HarmonicBasis:
             length = s.lengths[None, :]
             gx = np.log((x * x + y * y) / ((x - length) ** 2 + y * y)) / (2 * length)
             gy = np.arctan2(y * length, x * (x - length) + y * y) / length
-        return gx[..., None] * s.tangents[None] + gy[..., None] * s.normals[None]
+        grad = gx[..., None] * s.tangents[None] + gy[..., None] * s.normals[None]
+        if not self.n_vortices:
+            return grad
+        return np.concatenate([grad, vortex_gradient(points, self.vortices)], axis=1)
 
 
 def split_panels(panels, which):
@@ -387,4 +461,34 @@ def build_basis(workspace, config, refine=()):
     panels, offsets = adaptive_panels(workspace.free_space, workspace.rings(), config, refine)
     basis = HarmonicBasis.from_panels(panels, offsets, config.panel_end_trim * offsets,
                                       kind=config.basis_kind)
+    if config.circulation:
+        basis = basis.with_vortices(hole_centres(workspace.free_space))
     return panels, basis
+
+
+def hole_centres(free_space):
+    """A point well inside each hole of the free space, shape (H, 2), metres.
+
+    The pole of inaccessibility (shapely ``polylabel``): the vortex's gradient falls off
+    as ``1 / distance``, so the centre farthest from the hole's boundary keeps the
+    column smooth on every panel around it.
+
+    Parameters
+    ----------
+    free_space : shapely.geometry.Polygon or MultiPolygon
+    """
+    import shapely
+    from shapely.geometry import Polygon
+    from shapely.ops import polylabel
+
+    parts = getattr(free_space, 'geoms', [free_space])
+    out = []
+    for part in parts:
+        for ring in part.interiors:
+            hole = Polygon(ring)
+            tol = max(1e-4, 1e-3 * np.sqrt(hole.area))
+            c = polylabel(hole, tolerance=tol)
+            if not shapely.contains(hole, c):
+                c = hole.representative_point()
+            out.append([c.x, c.y])
+    return np.array(out, dtype=float).reshape(-1, 2)

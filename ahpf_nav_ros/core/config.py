@@ -31,6 +31,21 @@ class TrainingConfig:
         offset. 0: sources meet at panel junctions; trimmed sources left the junctions
         uncontrolled and made the office map's rows infeasible at any margin (sources
         too near the free space at corners are pulled in by the adaptive offsets).
+    circulation : bool
+        Add one point vortex per hole of the free space to the basis (centre: the hole's
+        pole of inaccessibility), after the panel sources. Source panels carry no
+        circulation, so without them the field cannot change which side of a hole a
+        route takes (docs/method.md, "Circulation").
+    circulation_holes : int
+        Holes whose vortex weight the route-aware search tries, nearest to the
+        waypoint first (0: no search; the vortex weights are then left to the QPs).
+        Each hole costs ``2 * circulation_steps`` QP solves and rollout evaluations.
+    circulation_strength : float
+        Largest vortex weight ``|gamma|`` the search tries, 1 (the weight of
+        ``grad theta``; ``gamma r^2 / d`` is the swirl speed at distance ``d`` from the
+        vortex, m/s).
+    circulation_steps : int
+        Candidate weights per sign: ``gamma = +-strength * i / steps``, ``i = 1..steps``.
     goal_features : str
         ``'bilinear'`` (hat functions on the feature grid, exact for weights linear in
         the goal: the safety rows move linearly with it, so fields between the training
@@ -128,6 +143,10 @@ class TrainingConfig:
     panel_length: float = 0.25
     panel_offset: float = 0.8
     panel_end_trim: float = 0.0
+    circulation: bool = False
+    circulation_holes: int = 3
+    circulation_strength: float = 0.2
+    circulation_steps: int = 2
     goal_features: str = 'bilinear'
     rbf_grid: int = 3
     rbf_overlap: float = 0.6
@@ -190,7 +209,10 @@ class TrainingConfig:
             if name not in known:
                 raise WorkspaceError(f'{key}.{name}', f'unknown key (known: {sorted(known)})')
             default = known[name].default
-            if isinstance(default, str):
+            if isinstance(default, bool):
+                if not isinstance(value, bool):
+                    raise WorkspaceError(f'{key}.{name}', 'must be true or false')
+            elif isinstance(default, str):
                 if not isinstance(value, str):
                     raise WorkspaceError(f'{key}.{name}', 'must be a string')
             elif isinstance(default, int):
@@ -215,7 +237,7 @@ class TrainingConfig:
         positive = ('panel_length', 'panel_offset', 'safety_margin', 'rollout_max_time',
                     'rollout_max_step', 'rollout_atol', 'rollout_rtol', 'rollout_tolerance',
                     'record_spacing', 'record_dt', 'refine_radius',
-                    'speed_cap',
+                    'speed_cap', 'circulation_strength',
                     'grid_spacing', 'vstar_resolution', 'pgd_eps')
         for name in positive:
             if not getattr(self, name) > 0:
@@ -234,7 +256,8 @@ class TrainingConfig:
         minimum = {'rbf_grid': 1, 'safety_points_per_panel': 2, 'dense_factor': 1,
                    'dense_goal_grid': 2,
                    'cutting_plane_rounds': 0, 'iterations': 0, 'rollout_max_steps': 1,
-                   'margin_backoff': 0, 'refine_rounds': 0,
+                   'margin_backoff': 0, 'refine_rounds': 0, 'circulation_holes': 0,
+                   'circulation_steps': 1,
                    'boundary_starts': 4, 'pgd_steps_per_refresh': 1,
                    'pgd_projection_sweeps': 1, 'pgd_batch': 1}
         for name, low in minimum.items():

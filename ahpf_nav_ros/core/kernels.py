@@ -9,6 +9,11 @@ direction and sets the speed to ``sqrt(alpha / beta) r``, the speed of the optim
 controller at distance ``r`` from the goal (docs/method.md). A positive rescaling keeps
 every streamline and the sign of every inward speed ``n . u``, so it does not touch
 safety.
+
+Circulation: ``vortices`` (shape (H, 2), possibly (0, 2)) are the centres of the basis'
+point vortices; their weights are the last ``H`` entries of a weight row, after the
+``K`` sources', and their gradients ``(-(y - c_y), x - c_x) / |p - c|^2`` are summed
+exactly (the far-field expansion concerns the panels only).
 """
 
 import math
@@ -139,11 +144,30 @@ def _harmonic_sum_far(px, py, w_row, anchors, tangents, normals, lengths, kind, 
 
 
 @njit(cache=True, nogil=True)
-def _velocity(px, py, gx, gy, w_row, anchors, tangents, normals, lengths, kind, law, gain,
-              far):
+def _vortex_sum(px, py, w_row, offset, vortices):
+    """``sum_i w_(offset + i) grad theta_i(p)`` at one point; returns ``(sx, sy)``."""
+    sx = 0.0
+    sy = 0.0
+    for i in range(vortices.shape[0]):
+        w = w_row[offset + i]
+        if w == 0.0:
+            continue
+        rx = px - vortices[i, 0]
+        ry = py - vortices[i, 1]
+        d2 = rx * rx + ry * ry
+        sx -= w * ry / d2
+        sy += w * rx / d2
+    return sx, sy
+
+
+@njit(cache=True, nogil=True)
+def _velocity(px, py, gx, gy, w_row, anchors, tangents, normals, lengths, kind, vortices,
+              law, gain, far):
     """The field at one point for one goal; ``gain = sqrt(alpha / beta)`` (optimal law).
 
-    ``far`` is :func:`far_field_table`, or an empty (0, 11) array for the exact sum.
+    ``far`` is :func:`far_field_table`, or an empty (0, 11) array for the exact sum;
+    ``vortices`` (H, 2) the vortex centres, whose weights follow the sources' in
+    ``w_row``.
     """
     dx = px - gx
     dy = py - gy
@@ -153,6 +177,10 @@ def _velocity(px, py, gx, gy, w_row, anchors, tangents, normals, lengths, kind, 
                                    kind, far)
     else:
         sx, sy = _harmonic_sum(px, py, w_row, anchors, tangents, normals, lengths, kind)
+    if vortices.shape[0] > 0:
+        vx, vy = _vortex_sum(px, py, w_row, anchors.shape[0], vortices)
+        sx += vx
+        sy += vy
     ux = -dx - r2 * sx
     uy = -dy - r2 * sy
     if law == LAW_OPTIMAL:
@@ -166,7 +194,7 @@ def _velocity(px, py, gx, gy, w_row, anchors, tangents, normals, lengths, kind, 
 
 @njit(cache=True, nogil=True)
 def field_kernel(points, goal_index, goals, weights, anchors, tangents, normals, lengths,
-                 kind, out, law=LAW_PAPER, gain=1.0):
+                 kind, vortices, out, law=LAW_PAPER, gain=1.0):
     """Evaluate ``u = -(p - p_d) - r^2 sum_k w_k grad phi_k(p)`` for many points.
 
     Parameters
@@ -177,8 +205,8 @@ def field_kernel(points, goal_index, goals, weights, anchors, tangents, normals,
         Row of ``goals`` / ``weights`` that each point uses.
     goals : ndarray, shape (G, 2)
         Goal positions, metres.
-    weights : ndarray, shape (G, K)
-        Non-goal weights ``w(p_d)`` for each goal.
+    weights : ndarray, shape (G, K + H)
+        Non-goal weights ``w(p_d)`` for each goal: sources, then vortices.
     anchors : ndarray, shape (K, 2)
         Source start points (panels) or centres (point sources).
     tangents, normals : ndarray, shape (K, 2)
@@ -187,6 +215,8 @@ def field_kernel(points, goal_index, goals, weights, anchors, tangents, normals,
         Source panel lengths, metres (unused for point sources).
     kind : int
         ``PANEL`` or ``POINT``.
+    vortices : ndarray, shape (H, 2)
+        Vortex centres, metres; (0, 2) for none.
     out : ndarray, shape (N, 2)
         Velocities, m/s (written).
     law : int
@@ -198,14 +228,15 @@ def field_kernel(points, goal_index, goals, weights, anchors, tangents, normals,
     for i in range(points.shape[0]):
         g = goal_index[i]
         ux, uy = _velocity(points[i, 0], points[i, 1], goals[g, 0], goals[g, 1], weights[g],
-                           anchors, tangents, normals, lengths, kind, law, gain, exact)
+                           anchors, tangents, normals, lengths, kind, vortices, law, gain,
+                           exact)
         out[i, 0] = ux
         out[i, 1] = uy
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def normal_derivative_kernel(points, directions, anchors, tangents, normals, lengths, kind,
-                             out):
+                             vortices, out):
     """Directional derivatives ``d . grad phi_k(z)`` of every basis function at many points.
 
     Parameters
@@ -214,11 +245,12 @@ def normal_derivative_kernel(points, directions, anchors, tangents, normals, len
         Positions, metres.
     directions : ndarray, shape (R, 2)
         Unit direction per point (the boundary's inward normal).
-    anchors, tangents, normals, lengths, kind
+    anchors, tangents, normals, lengths, kind, vortices
         The basis, as in :func:`field_kernel`.
-    out : ndarray, shape (R, K)
-        Written, 1/m.
+    out : ndarray, shape (R, K + H)
+        Written, 1/m: sources, then vortices.
     """
+    n_src = anchors.shape[0]
     for i in prange(points.shape[0]):
         px = points[i, 0]
         py = points[i, 1]
@@ -243,6 +275,11 @@ def normal_derivative_kernel(points, directions, anchors, tangents, normals, len
             else:
                 d2 = rx * rx + ry * ry
                 out[i, k] = (dx * rx + dy * ry) / d2
+        for v in range(vortices.shape[0]):
+            rx = px - vortices[v, 0]
+            ry = py - vortices[v, 1]
+            d2 = rx * rx + ry * ry
+            out[i, n_src + v] = (dy * rx - dx * ry) / d2
 
 
 @njit(cache=True, nogil=True)
@@ -281,7 +318,7 @@ TIMED_OUT = 2
 
 @njit(cache=True, nogil=True, parallel=True)
 def rollout_kernel(starts, goal_of, goals, weights, anchors, tangents, normals, lengths,
-                   kind, far, law, alpha, beta, edges, check_inside, tolerance, max_time,
+                   kind, vortices, far, law, alpha, beta, edges, check_inside, tolerance, max_time,
                    max_step, atol, rtol, max_steps, rec_spacing, rec_dt, rec_pos, rec_spent,
                    rec_count, cost, status, final, clock, steps):
     """Integrate many closed-loop trajectories with adaptive Dormand-Prince 5(4) steps.
@@ -296,7 +333,7 @@ def rollout_kernel(starts, goal_of, goals, weights, anchors, tangents, normals, 
     starts : ndarray, shape (M, 2)
     goal_of : ndarray of int64, shape (M,)
         Row of ``goals`` / ``weights`` of each trajectory.
-    goals, weights, anchors, tangents, normals, lengths, kind, law
+    goals, weights, anchors, tangents, normals, lengths, kind, vortices, law
         As in :func:`field_kernel`.
     far : ndarray, shape (K, 11) or (0, 11)
         :func:`far_field_table` (distant panels by their expansion, ~5x fewer
@@ -366,7 +403,7 @@ def rollout_kernel(starts, goal_of, goals, weights, anchors, tangents, normals, 
         elif check_inside and not _inside(x, y, edges):
             state = LEFT_WORKSPACE
         k1x, k1y = _velocity(x, y, gx, gy, w_row, anchors, tangents, normals, lengths,
-                             kind, law, gain, far)
+                             kind, vortices, law, gain, far)
         k1c = alpha * r0 * r0 + beta * (k1x * k1x + k1y * k1y)
         speed = math.hypot(k1x, k1y)
         h = 0.1
@@ -383,33 +420,33 @@ def rollout_kernel(starts, goal_of, goals, weights, anchors, tangents, normals, 
             x2 = x + h * _A21 * k1x
             y2 = y + h * _A21 * k1y
             k2x, k2y = _velocity(x2, y2, gx, gy, w_row, anchors, tangents, normals,
-                                 lengths, kind, law, gain, far)
+                                 lengths, kind, vortices, law, gain, far)
             # (the second stage has weight 0 in both solutions: no cost rate needed)
             x3 = x + h * (_A31 * k1x + _A32 * k2x)
             y3 = y + h * (_A31 * k1y + _A32 * k2y)
             k3x, k3y = _velocity(x3, y3, gx, gy, w_row, anchors, tangents, normals,
-                                 lengths, kind, law, gain, far)
+                                 lengths, kind, vortices, law, gain, far)
             k3c = alpha * ((x3 - gx) ** 2 + (y3 - gy) ** 2) + beta * (k3x * k3x + k3y * k3y)
             x4 = x + h * (_A41 * k1x + _A42 * k2x + _A43 * k3x)
             y4 = y + h * (_A41 * k1y + _A42 * k2y + _A43 * k3y)
             k4x, k4y = _velocity(x4, y4, gx, gy, w_row, anchors, tangents, normals,
-                                 lengths, kind, law, gain, far)
+                                 lengths, kind, vortices, law, gain, far)
             k4c = alpha * ((x4 - gx) ** 2 + (y4 - gy) ** 2) + beta * (k4x * k4x + k4y * k4y)
             x5 = x + h * (_A51 * k1x + _A52 * k2x + _A53 * k3x + _A54 * k4x)
             y5 = y + h * (_A51 * k1y + _A52 * k2y + _A53 * k3y + _A54 * k4y)
             k5x, k5y = _velocity(x5, y5, gx, gy, w_row, anchors, tangents, normals,
-                                 lengths, kind, law, gain, far)
+                                 lengths, kind, vortices, law, gain, far)
             k5c = alpha * ((x5 - gx) ** 2 + (y5 - gy) ** 2) + beta * (k5x * k5x + k5y * k5y)
             x6 = x + h * (_A61 * k1x + _A62 * k2x + _A63 * k3x + _A64 * k4x + _A65 * k5x)
             y6 = y + h * (_A61 * k1y + _A62 * k2y + _A63 * k3y + _A64 * k4y + _A65 * k5y)
             k6x, k6y = _velocity(x6, y6, gx, gy, w_row, anchors, tangents, normals,
-                                 lengths, kind, law, gain, far)
+                                 lengths, kind, vortices, law, gain, far)
             k6c = alpha * ((x6 - gx) ** 2 + (y6 - gy) ** 2) + beta * (k6x * k6x + k6y * k6y)
             xn = x + h * (_B1 * k1x + _B3 * k3x + _B4 * k4x + _B5 * k5x + _B6 * k6x)
             yn = y + h * (_B1 * k1y + _B3 * k3y + _B4 * k4y + _B5 * k5y + _B6 * k6y)
             cn = c + h * (_B1 * k1c + _B3 * k3c + _B4 * k4c + _B5 * k5c + _B6 * k6c)
             k7x, k7y = _velocity(xn, yn, gx, gy, w_row, anchors, tangents, normals,
-                                 lengths, kind, law, gain, far)
+                                 lengths, kind, vortices, law, gain, far)
             rn2 = (xn - gx) ** 2 + (yn - gy) ** 2
             k7c = alpha * rn2 + beta * (k7x * k7x + k7y * k7y)
             ex = h * (_E1 * k1x + _E3 * k3x + _E4 * k4x + _E5 * k5x + _E6 * k6x + _E7 * k7x)

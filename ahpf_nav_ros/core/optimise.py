@@ -19,6 +19,13 @@ dense check. The best evaluated policy is kept.
 ``warm_start='eikonal'`` first fits the optimal field ``-grad V*/(2 beta)`` from fast
 marching, with no rollout at all, and starts policy iteration from there.
 
+Route-aware start (:func:`circulation_search`): which side of a hole a route passes is
+a discrete choice that damped steps from the minimum-norm policy (whose vortex weights
+are ~0) do not make. So before policy iteration each hole's vortex weight is searched
+globally: a few fixed values, the rest of the field re-solved under the safety rows,
+each candidate judged by the same rollout estimate as the iterations; the best safe one
+starts them.
+
 Convergence: stop after ``iterations`` rounds, or earlier when the evaluated mean cost
 improved by less than 0.1 % over the best for two rounds in a row.
 """
@@ -28,7 +35,7 @@ import time
 import numpy as np
 
 from ahpf_nav_ros.core.optimum import optimal_cost_field
-from ahpf_nav_ros.core.qp import InfeasibleError
+from ahpf_nav_ros.core.qp import InfeasibleError, solve_ldp_daqp
 from ahpf_nav_ros.core.rollout import rollout_policy
 from ahpf_nav_ros.core.safety import (BoundarySample, SafetyConstraints, constraint_points,
                                       dense_sample, region_goal_grid, solve_with_cuts)
@@ -333,6 +340,14 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
                     'step': 0.0, 'time_s': time.perf_counter() - t0})
     log(f'iteration 0 (initial): mean cost {best_cost:.3f}')
     current = initial
+    search = None
+    if basis_has_vortices(initial) and config.circulation_holes > 0:
+        found, search = circulation_search(ctx, initial, best_cost, log=log)
+        if found is not None:
+            best, best_cost, res, goals_per = found
+            current = best
+        history.append({'iteration': 0, 'label': 'circulation', 'mean_cost': best_cost,
+                        'step': 1.0, 'time_s': time.perf_counter() - t0})
     if config.warm_start == 'eikonal':
         targets, valid = ctx.targets_from_optimum()
         W_fit = ctx.fit(targets, valid, current.W_free)
@@ -378,7 +393,150 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
     info = {'history': history, 'best_mean_cost': best_cost,
             'initial_mean_cost': history[0]['mean_cost'], 'method': config.method,
             'warm_start': config.warm_start, 'time_s': time.perf_counter() - t0}
+    if search is not None:
+        info['circulation'] = search
     return best, info
+
+
+# ------------------------------------------------------------- circulation search
+
+def basis_has_vortices(policy):
+    """Whether a policy's basis holds circulation terms."""
+    return policy.basis.n_vortices > 0
+
+
+def circulation_candidates(config):
+    """The vortex weights the search tries per hole, zero excluded, shape (2 S,)."""
+    steps = np.arange(1, config.circulation_steps + 1) / config.circulation_steps
+    mags = config.circulation_strength * steps
+    return np.concatenate([-mags[::-1], mags])
+
+
+def fixed_column_policy(ctx, template, fixed, cut_rounds=3):
+    """The minimum-norm safe policy with some basis columns' weights fixed.
+
+    Per training goal ``g``: ``min ||y_free||^2`` subject to the safety rows with the
+    fixed columns moved to the right-hand side, ``A_free y_free >= b - A_fixed gamma``
+    (the same unit-norm rows and per-goal margins as the waypoint's QPs, cuts
+    included). A fixed weight is the same for every goal (``W[0, col] = gamma``: the
+    goal features' constant). Then the dense check; where it falls short of half the
+    base margin, its worst point per panel joins the rows and the goals are solved
+    again, up to ``cut_rounds`` times.
+
+    Parameters
+    ----------
+    ctx : _Context
+    template : FatasPolicy
+        Basis, features and speed law.
+    fixed : dict
+        Column index (into ``W_free``) -> weight.
+    cut_rounds : int
+
+    Returns
+    -------
+    policy : FatasPolicy or None
+        None when the rows are infeasible or the dense check still fails: never an
+        unsafe policy.
+    cuts : BoundarySample or None
+        The dense points added as rows.
+    """
+    cons = ctx.constraints
+    n_cols = len(template.basis)
+    cols = np.array(sorted(fixed), dtype=int)
+    vals = np.array([fixed[c] for c in cols], dtype=float)
+    free = np.setdiff1d(np.arange(n_cols), cols)
+    sample = cons.sample
+    row_scale = cons.row_scale
+    per_panel = ctx.cfg.safety_points_per_panel * ctx.cfg.dense_factor
+    cuts = None
+    for _ in range(cut_rounds + 1):
+        Y = np.zeros((len(ctx.goals), n_cols))
+        for j, g in enumerate(ctx.goals):
+            A, b = sample.rows(g, cons.base[j] * row_scale)
+            try:
+                y, _, _ = solve_ldp_daqp(A[:, free], b - A[:, cols] @ vals, confirm=False)
+            except InfeasibleError:
+                return None, cuts
+            Y[j, free] = y
+            Y[j, cols] = vals
+        W = np.linalg.pinv(ctx.s_goals) @ Y
+        margins = ctx.dense(W)
+        if margins.min() > 0:
+            return template.with_weights(W), cuts
+        # as solve_with_cuts: the worst short point of each panel joins the rows
+        low = margins.min(axis=0).reshape(-1, per_panel)
+        short = np.flatnonzero(low.min(axis=1) < 0.5 * float(cons.base.min()))
+        bad = short * per_panel + np.argmin(low[short], axis=1)
+        new = ctx.dense_sample.take(bad)
+        cuts = new if cuts is None else cuts.extend(new)
+        sample = sample.extend(new)
+        row_scale = np.concatenate([row_scale, np.full(len(new), 0.5)])
+    return None, cuts
+
+
+def circulation_search(ctx, initial, initial_cost, log=print):
+    """Search each hole's vortex weight globally; the best safe policy found.
+
+    Coordinate search, one sweep: holes in order of their vortex centre's distance to
+    the waypoint (at most ``circulation_holes`` of them); for each, every weight of
+    :func:`circulation_candidates` with the holes already searched kept at their
+    chosen weights (:func:`fixed_column_policy`), judged by :meth:`_Context.evaluate`
+    (mean rollout cost to the training goals, penalised for starts that fail). A
+    candidate replaces the best only when it is safe (dense check passed) and cheaper.
+
+    Parameters
+    ----------
+    ctx : _Context
+    initial : FatasPolicy
+        The safe minimum-norm policy (vortex weights left to the QP).
+    initial_cost : float
+        Its evaluated mean cost.
+    log : callable
+
+    Returns
+    -------
+    found : tuple or None
+        ``(policy, cost, rollouts, goals_per_trajectory)`` of the best candidate, or
+        None when no candidate beat the initial policy.
+    info : dict
+        ``tried`` (per candidate: hole, weight, cost or None when infeasible or unsafe),
+        ``chosen`` (hole -> weight), ``time_s``.
+    """
+    t0 = time.perf_counter()
+    basis = initial.basis
+    k = basis.n_sources
+    order = np.argsort(np.linalg.norm(basis.vortices - ctx.waypoint.center, axis=1))
+    order = order[:ctx.cfg.circulation_holes]
+    fixed = {}
+    found = None
+    best_cost = initial_cost
+    tried = []
+    for hole in order:
+        col = k + int(hole)
+        choice = None
+        for gamma in circulation_candidates(ctx.cfg):
+            policy, cuts = fixed_column_policy(ctx, initial, {**fixed, col: float(gamma)})
+            if policy is None:
+                tried.append({'hole': int(hole), 'gamma': float(gamma), 'cost': None})
+                log(f'circulation: hole {hole} gamma {gamma:+.3f}: no safe field')
+                continue
+            cost, res, goals_per = ctx.evaluate(policy)
+            tried.append({'hole': int(hole), 'gamma': float(gamma), 'cost': cost})
+            log(f'circulation: hole {hole} gamma {gamma:+.3f}: mean cost {cost:.3f}')
+            if cost < best_cost:
+                best_cost = cost
+                found = (policy, cost, res, goals_per)
+                choice = (float(gamma), cuts)
+        if choice is not None:
+            fixed[col] = choice[0]
+            if choice[1] is not None:
+                # the improvement fits keep the rows that made the chosen field safe
+                ctx.constraints.add_cuts(choice[1])
+        # a hole no candidate improved stays free: its weight is left to the QPs
+    chosen = {int(c - k): float(v) for c, v in fixed.items()}
+    log(f'circulation search: {len(tried)} candidates in {time.perf_counter() - t0:.1f} s, '
+        f'mean cost {initial_cost:.3f} -> {best_cost:.3f}')
+    return found, {'tried': tried, 'chosen': chosen, 'time_s': time.perf_counter() - t0}
 
 
 # ---------------------------------------------------------------------------- PGD

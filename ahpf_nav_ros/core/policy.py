@@ -2,9 +2,9 @@
 
 ``s(p_d) = [1, exp(-(eps ||p_d - c_l||)^2)]`` with RBF centres ``c_l`` on a regular grid
 over the waypoint region (the paper's features), or ``s(p_d) = [1, hat_l(p_d)]`` with
-bilinear hat functions on the same grid. ``W`` has shape ``(K_c + 1, K + 1)``; column 0
-belongs to the goal term ``ln ||p - p_d||`` and is fixed to ``[1, 0, ..., 0]``
-(eq. 15-16), so
+bilinear hat functions on the same grid. ``W`` has shape ``(K_c + 1, K + H + 1)``;
+column 0 belongs to the goal term ``ln ||p - p_d||`` and is fixed to ``[1, 0, ..., 0]``
+(eq. 15-16), then come the ``K`` sources and the ``H`` vortices of the basis, so
 
     u(p; p_d) = -(p - p_d) - r^2 sum_k w_k(p_d) grad phi_k(p).
 
@@ -206,10 +206,10 @@ class FatasPolicy:
     Parameters
     ----------
     basis : HarmonicBasis
-        The ``K`` non-goal basis functions.
+        The ``K + H`` non-goal basis functions (sources, then vortices).
     features : GoalFeatures
         The goal features ``s(p_d)``, length ``K_c + 1``.
-    W : ndarray, shape (K_c + 1, K + 1)
+    W : ndarray, shape (K_c + 1, K + H + 1)
         Weights; column 0 must be ``[1, 0, ..., 0]``.
     speed_law : str
         ``'paper'`` (the field ``u`` itself) or ``'optimal'`` (``u``'s direction at speed
@@ -241,11 +241,12 @@ class FatasPolicy:
         self._tangents = np.ascontiguousarray(src.tangents)
         self._normals = np.ascontiguousarray(src.normals)
         self._lengths = np.ascontiguousarray(src.lengths)
+        self._vortices = np.ascontiguousarray(basis.vortices)
         self._far = None
 
     @classmethod
     def from_free_weights(cls, basis, features, W_free, speed_law='paper', gain=1.0):
-        """Build from the non-goal block ``W[:, 1:]``, shape (K_c + 1, K)."""
+        """Build from the non-goal block ``W[:, 1:]``, shape (K_c + 1, K + H)."""
         W = np.zeros((len(features), len(basis) + 1))
         W[0, 0] = 1.0
         W[:, 1:] = W_free
@@ -262,9 +263,9 @@ class FatasPolicy:
         return LAW_CODES[self.speed_law]
 
     def kernel_args(self):
-        """``(anchors, tangents, normals, lengths, kind)`` for the compiled kernels."""
+        """``(anchors, tangents, normals, lengths, kind, vortices)`` for the kernels."""
         return (self._anchors, self._tangents, self._normals, self._lengths,
-                self.basis.kind_code)
+                self.basis.kind_code, self._vortices)
 
     @property
     def far_table(self):
@@ -276,11 +277,11 @@ class FatasPolicy:
 
     @property
     def W_free(self):
-        """The trainable block ``W[:, 1:]``, shape (K_c + 1, K)."""
+        """The trainable block ``W[:, 1:]``, shape (K_c + 1, K + H)."""
         return self.W[:, 1:]
 
     def weights(self, goals):
-        """Non-goal field weights ``w(p_d)``, shape (M, K)."""
+        """Non-goal field weights ``w(p_d)``, shape (M, K + H)."""
         return self.features(goals) @ self.W_free
 
     def velocity_for(self, points, goal_index, goals, weights):
@@ -292,7 +293,7 @@ class FatasPolicy:
         goal_index : ndarray of int64, shape (N,)
             Row of ``goals`` / ``weights`` for each point.
         goals : ndarray, shape (G, 2)
-        weights : ndarray, shape (G, K)
+        weights : ndarray, shape (G, K + H)
 
         Returns
         -------
@@ -349,7 +350,7 @@ class FatasPolicy:
         return out[0] if single else out
 
     def to_arrays(self):
-        """Arrays for saving, keyed by name."""
+        """Arrays for saving, keyed by name (the basis' ``vortex_centres`` if any)."""
         out = self.basis.to_arrays()
         out.update(self.features.to_arrays())
         out['W'] = self.W
@@ -361,7 +362,8 @@ class FatasPolicy:
 
     @classmethod
     def from_arrays(cls, arrays):
-        """Inverse of :meth:`to_arrays`; files without a speed law use the paper's."""
+        """Inverse of :meth:`to_arrays`; files without a speed law use the paper's, files
+        without vortex centres (schema 1-2) have no circulation terms (``H = 0``)."""
         basis = HarmonicBasis.from_arrays(arrays)
         law = 'paper'
         if 'speed_law' in arrays:

@@ -22,9 +22,10 @@ from ahpf_nav_ros.core.policy import FatasPolicy
 from ahpf_nav_ros.core.workspace import LEGACY_CORNERS, Workspace, as_points
 
 #: Written by this version. 2 adds failed waypoints (``status: failed``) and the speed law;
-#: version 1 directories (every waypoint trained) still load.
-SCHEMA_VERSION = 2
-SUPPORTED_SCHEMA_VERSIONS = (1, 2)
+#: 3 adds circulation terms (``vortex_centres`` in the policy files, their weights after
+#: the sources' in ``W``); version 1-2 directories still load (no vortices).
+SCHEMA_VERSION = 3
+SUPPORTED_SCHEMA_VERSIONS = (1, 2, 3)
 MANIFEST = 'manifest.json'
 #: ``status`` of a manifest waypoint entry whose training found no safe policy.
 FAILED = 'failed'

@@ -78,7 +78,10 @@ def safety_rows(basis, points, normals, goal, margin):
 
 
 def normal_derivatives(basis, points, normals):
-    """``D[i, k] = n_i . grad phi_k(z_i)``, shape (R, K), 1/m (compiled)."""
+    """``D[i, k] = n_i . grad phi_k(z_i)``, shape (R, K + H), 1/m (compiled).
+
+    Columns: the ``K`` sources, then the ``H`` vortices of the basis.
+    """
     points = np.ascontiguousarray(points, dtype=float)
     out = np.empty((len(points), len(basis)))
     anchors = anchors_of(basis)
@@ -86,7 +89,8 @@ def normal_derivatives(basis, points, normals):
     normal_derivative_kernel(points, np.ascontiguousarray(normals, dtype=float), anchors,
                              np.ascontiguousarray(src.tangents),
                              np.ascontiguousarray(src.normals),
-                             np.ascontiguousarray(src.lengths), basis.kind_code, out)
+                             np.ascontiguousarray(src.lengths), basis.kind_code,
+                             np.ascontiguousarray(basis.vortices), out)
     return out
 
 
