@@ -64,3 +64,33 @@ def paper_policy_dir(tmp_path_factory, paper_workspace, paper_config):
                                  config=replace(paper_config, method='initial'), jobs=1,
                                  log=lines.append)
     return out, policy_set, lines
+
+
+@pytest.fixture(scope='session')
+def paper_circ_config(paper_config):
+    """The paper settings with circulation terms and the optimal speed law."""
+    from dataclasses import replace
+
+    return replace(paper_config, circulation=True, speed_law='optimal')
+
+
+@pytest.fixture(scope='session')
+def paper_circ_basis(paper_workspace, paper_circ_config):
+    """``(panels, basis)`` of the paper workspace with its one vortex (in the block)."""
+    from ahpf_nav_ros.core.basis import build_basis
+
+    return build_basis(paper_workspace, paper_circ_config)
+
+
+@pytest.fixture(scope='session')
+def paper_circ_initial(paper_workspace, paper_circ_config, paper_circ_basis):
+    """Per waypoint id ``(policy, info)``: the safe initial policies with the vortex."""
+    import numpy as np
+
+    from ahpf_nav_ros.core.safety import initial_policy
+
+    panels, basis = paper_circ_basis
+    gain = float(np.sqrt(paper_workspace.alpha / paper_workspace.beta))
+    return {wp.id: initial_policy(basis, panels, wp, paper_circ_config,
+                                  speed_law='optimal', gain=gain)
+            for wp in paper_workspace.waypoints}

@@ -270,7 +270,7 @@ def test_a_failed_waypoint_loads_as_unavailable(policy_copy):
 
 def test_schema_version_1_directories_still_load(policy_copy):
     manifest = read_json(policy_copy / MANIFEST)
-    assert manifest['schema_version'] == SCHEMA_VERSION == 2
+    assert manifest['schema_version'] == SCHEMA_VERSION == 3
     manifest['schema_version'] = 1
     write_json(policy_copy / MANIFEST, manifest)
     assert PolicySet.load(policy_copy).waypoint_ids == [1, 2, 3, 4]
