@@ -50,6 +50,12 @@ COLUMNS = [('map', 10, 's'), ('kind', 7, 's'), ('size m', 9, 's'), ('r m', 4, '.
            ('gap m', 5, '.2f'), ('wall m', 6, '.2f')]
 
 
+#: Fixed RK4 steps of the judged trajectories, m and s (the numpy reference's defaults:
+#: the trainer's adaptive steps may be 0.25 m long, too coarse to judge a touch).
+JUDGE_STEP = 0.02
+JUDGE_DT = 0.05
+
+
 def log(message):
     print(message, file=sys.stderr, flush=True)
 
@@ -162,8 +168,8 @@ def random_trajectories(entry, policy_set, trials, seed):
         goals = rng.uniform(wp.lower, wp.upper, size=(len(rows), 2))
         res = rollout(policy_field(policy_set.policy(wid), goals), starts[rows], goals,
                       ws.alpha, ws.beta, contains=lambda p: ~collides(p),
-                      max_time=config.rollout_max_time, max_step=config.rollout_max_step,
-                      max_dt=config.rollout_max_dt, tolerance=config.rollout_tolerance)
+                      max_time=config.rollout_max_time, max_step=JUDGE_STEP,
+                      max_dt=JUDGE_DT, tolerance=config.rollout_tolerance)
         out = np.flatnonzero(res.status == LEFT_WORKSPACE)
         left += len(out)
         timed_out += int(np.sum(res.status == TIMED_OUT))
@@ -177,6 +183,8 @@ def train_and_judge(entry, args, row):
     config = ws.training_config
     if args.method:
         config = replace(config, method=args.method)
+    if args.set:
+        config = replace(config, **parse_settings(args.set))
     with tempfile.TemporaryDirectory(prefix=f'bench_maps_{entry.name}_') as out:
         t0 = time.perf_counter()
         try:
@@ -295,6 +303,22 @@ def format_row(row):
     return line
 
 
+def parse_settings(items):
+    """``KEY=VALUE`` training overrides, typed and checked like a ``training:`` mapping."""
+    import yaml
+
+    from ahpf_nav_ros.core.config import TrainingConfig
+
+    values = {}
+    for item in items:
+        key, sep, value = item.partition('=')
+        if not sep:
+            raise SystemExit(f'--set expects KEY=VALUE, got {item!r}')
+        values[key.strip()] = yaml.safe_load(value)
+    checked = TrainingConfig.from_dict(values, key='--set')
+    return {k: getattr(checked, k) for k in values}
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--maps', help='comma-separated suite names (default: the fixed '
@@ -318,6 +342,9 @@ def main(argv=None):
     parser.add_argument('--cache', help='directory for the generated Nav2 maps '
                         '(default: a temporary one)')
     parser.add_argument('--json', help='write the rows to this file')
+    parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
+                        help='a training setting for every map (repeatable), e.g. '
+                        '--set circulation=true')
     args = parser.parse_args(argv)
     if args.maps == 'ci':
         names = list(map_suite.CI)

@@ -521,7 +521,10 @@ def circulation_search(ctx, initial, initial_cost, log=print):
                 log(f'circulation: hole {hole} gamma {gamma:+.3f}: no safe field')
                 continue
             cost, res, goals_per = ctx.evaluate(policy)
-            tried.append({'hole': int(hole), 'gamma': float(gamma), 'cost': cost})
+            # (the manifest is strict JSON: a candidate none of whose rollouts converged
+            # is recorded without a cost)
+            tried.append({'hole': int(hole), 'gamma': float(gamma),
+                          'cost': float(cost) if np.isfinite(cost) else None})
             log(f'circulation: hole {hole} gamma {gamma:+.3f}: mean cost {cost:.3f}')
             if cost < best_cost:
                 best_cost = cost
