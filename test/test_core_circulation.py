@@ -276,3 +276,16 @@ def test_rollouts_from_a_dense_grid_converge_for_every_waypoint(paper_workspace,
             goal = paper_workspace.waypoint(wid).center
             res = rollout_policy(field, paper_workspace, starts, goal, paper_circ_config)
             assert np.all(res.status == CONVERGED), (wid, res.counts())
+
+
+def test_circulation_settings_are_typed_and_checked():
+    from ahpf_nav_ros.core.config import TrainingConfig
+    from ahpf_nav_ros.core.errors import WorkspaceError
+
+    assert TrainingConfig().circulation is False
+    assert TrainingConfig.from_dict({'circulation': True}).circulation is True
+    for bad in ({'circulation': 1}, {'circulation': 'yes'}, {'circulation_steps': 0},
+                {'circulation_strength': 0.0}, {'circulation_holes': -1}):
+        with pytest.raises(WorkspaceError, match=f'training.{next(iter(bad))}'):
+            TrainingConfig.from_dict(bad)
+    assert TrainingConfig.from_dict({'circulation_holes': 0}).circulation_holes == 0

@@ -156,7 +156,7 @@ def test_bad_schema_version_is_refused(policy_copy, version):
         manifest['schema_version'] = version
     write_json(policy_copy / MANIFEST, manifest)
     with pytest.raises(PolicyError, match=rf'schema_version {version!r} is not supported '
-                       r'\(supported: 1, 2\)'):
+                       r'\(supported: 1, 2, 3\)'):
         PolicySet.load(policy_copy)
 
 
