@@ -35,7 +35,10 @@ class TrainingConfig:
         Add one point vortex per hole of the free space to the basis (centre: the hole's
         pole of inaccessibility), after the panel sources. Source panels carry no
         circulation, so without them the field cannot change which side of a hole a
-        route takes (docs/method.md, "Circulation").
+        route takes (docs/method.md, "Circulation around holes"). Off by default: on
+        the paper map the trained fields already take the gap without it (cost/V*
+        mean 1.150 -> 1.146), on pillars it lowered the worst transition from 2.04 to
+        1.57 x V*, on small-00 raised it from 1.24 to 1.27, at 1.2-2x the training time.
     circulation_holes : int
         Holes whose vortex weight the route-aware search tries, nearest to the
         waypoint first (0: no search; the vortex weights are then left to the QPs).
