@@ -39,6 +39,32 @@ LAW_CODES = {'paper': LAW_PAPER, 'optimal': LAW_OPTIMAL}
 
 
 @njit(cache=True, nogil=True)
+def _element_gradient(px, py, k, anchors, tangents, normals, lengths, kind):
+    """``grad phi_k(p)`` of one source element, world frame; returns ``(gx, gy)``, 1/m.
+
+    A panel's closed form is taken in its own frame (``x`` along the tangent from its
+    anchor, ``y`` along the normal) and rotated back; a point source is ``r / |r|^2``.
+    """
+    rx = px - anchors[k, 0]
+    ry = py - anchors[k, 1]
+    if kind != PANEL:
+        d2 = rx * rx + ry * ry
+        return rx / d2, ry / d2
+    tx = tangents[k, 0]
+    ty = tangents[k, 1]
+    nx = normals[k, 0]
+    ny = normals[k, 1]
+    x = rx * tx + ry * ty
+    y = rx * nx + ry * ny
+    length = lengths[k]
+    xl = x - length
+    y2 = y * y
+    gx = math.log((x * x + y2) / (xl * xl + y2)) / (2.0 * length)
+    gy = math.atan2(y * length, x * xl + y2) / length
+    return gx * tx + gy * nx, gx * ty + gy * ny
+
+
+@njit(cache=True, nogil=True)
 def _harmonic_sum(px, py, w_row, anchors, tangents, normals, lengths, kind):
     """``sum_k w_k grad phi_k(p)`` at one point; returns ``(sx, sy)``."""
     sx = 0.0
@@ -47,26 +73,9 @@ def _harmonic_sum(px, py, w_row, anchors, tangents, normals, lengths, kind):
         w = w_row[k]
         if w == 0.0:
             continue
-        rx = px - anchors[k, 0]
-        ry = py - anchors[k, 1]
-        if kind == PANEL:
-            tx = tangents[k, 0]
-            ty = tangents[k, 1]
-            nx = normals[k, 0]
-            ny = normals[k, 1]
-            x = rx * tx + ry * ty
-            y = rx * nx + ry * ny
-            length = lengths[k]
-            xl = x - length
-            y2 = y * y
-            gx = math.log((x * x + y2) / (xl * xl + y2)) / (2.0 * length)
-            gy = math.atan2(y * length, x * xl + y2) / length
-            sx += w * (gx * tx + gy * nx)
-            sy += w * (gx * ty + gy * ny)
-        else:
-            d2 = rx * rx + ry * ry
-            sx += w * rx / d2
-            sy += w * ry / d2
+        gx, gy = _element_gradient(px, py, k, anchors, tangents, normals, lengths, kind)
+        sx += w * gx
+        sy += w * gy
     return sx, sy
 
 
@@ -125,21 +134,9 @@ def _harmonic_sum_far(px, py, w_row, anchors, tangents, normals, lengths, kind, 
             sx += w * f.real
             sy -= w * f.imag
             continue
-        rx = px - anchors[k, 0]
-        ry = py - anchors[k, 1]
-        tx = tangents[k, 0]
-        ty = tangents[k, 1]
-        nx = normals[k, 0]
-        ny = normals[k, 1]
-        x = rx * tx + ry * ty
-        y = rx * nx + ry * ny
-        length = lengths[k]
-        xl = x - length
-        y2 = y * y
-        gx = math.log((x * x + y2) / (xl * xl + y2)) / (2.0 * length)
-        gy = math.atan2(y * length, x * xl + y2) / length
-        sx += w * (gx * tx + gy * nx)
-        sy += w * (gx * ty + gy * ny)
+        gx, gy = _element_gradient(px, py, k, anchors, tangents, normals, lengths, kind)
+        sx += w * gx
+        sy += w * gy
     return sx, sy
 
 
@@ -257,24 +254,8 @@ def normal_derivative_kernel(points, directions, anchors, tangents, normals, len
         dx = directions[i, 0]
         dy = directions[i, 1]
         for k in range(anchors.shape[0]):
-            rx = px - anchors[k, 0]
-            ry = py - anchors[k, 1]
-            if kind == PANEL:
-                tx = tangents[k, 0]
-                ty = tangents[k, 1]
-                nx = normals[k, 0]
-                ny = normals[k, 1]
-                x = rx * tx + ry * ty
-                y = rx * nx + ry * ny
-                length = lengths[k]
-                xl = x - length
-                y2 = y * y
-                gx = math.log((x * x + y2) / (xl * xl + y2)) / (2.0 * length)
-                gy = math.atan2(y * length, x * xl + y2) / length
-                out[i, k] = dx * (gx * tx + gy * nx) + dy * (gx * ty + gy * ny)
-            else:
-                d2 = rx * rx + ry * ry
-                out[i, k] = (dx * rx + dy * ry) / d2
+            gx, gy = _element_gradient(px, py, k, anchors, tangents, normals, lengths, kind)
+            out[i, k] = dx * gx + dy * gy
         for v in range(vortices.shape[0]):
             rx = px - vortices[v, 0]
             ry = py - vortices[v, 1]
