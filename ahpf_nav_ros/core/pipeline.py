@@ -194,14 +194,17 @@ def check_waypoint(workspace, wid, config, log=_print):
         return out
 
 
+def _event_log(wid):
+    """A ``log`` callable that sends each line to the runner as a log event."""
+    return lambda message: emit({'kind': 'log', 'wid': wid, 'text': message})
+
+
 def _train_job(ws_dict, wid, cfg_dict, seed):
     """A waypoint's training as a worker runs it: events out, arrays back."""
     workspace = Workspace.from_dict(ws_dict)
     config = TrainingConfig(**cfg_dict)
     t0 = time.perf_counter()
-
-    def log(message):
-        emit({'kind': 'log', 'wid': wid, 'text': message})
+    log = _event_log(wid)
 
     def progress(done, total, text):
         emit({'kind': 'progress', 'wid': wid, 'done': done, 'total': total, 'text': text})
@@ -219,11 +222,9 @@ def _train_job(ws_dict, wid, cfg_dict, seed):
 
 
 def _check_job(ws_dict, wid, cfg_dict):
-    def log(message):
-        emit({'kind': 'log', 'wid': wid, 'text': message})
-
+    """A waypoint's feasibility step as a worker runs it."""
     return check_waypoint(Workspace.from_dict(ws_dict), wid, TrainingConfig(**cfg_dict),
-                          log=log)
+                          log=_event_log(wid))
 
 
 def _threads(jobs):
