@@ -60,17 +60,6 @@ def log(message):
     print(message, file=sys.stderr, flush=True)
 
 
-def feasibility_check(workspace, log):
-    """The trainer's feasibility step (``train_policies --check``) on every waypoint.
-
-    Returns
-    -------
-    list of dict
-        :func:`ahpf_nav_ros.core.pipeline.check_workspace`'s results, in waypoint order.
-    """
-    return pipeline.check_workspace(workspace, log=log)
-
-
 def narrowest_features(workspace, spacing=0.02, reach=1.0):
     """Narrowest gap and thinnest wall of the inflated free space, metres.
 
@@ -256,7 +245,8 @@ def bench_map(name, args, cache):
     log(f'[{name}] {entry.kind}, {length:.1f} m of boundary, {holes} holes, '
         f'{len(panels)} panels, {len(ws.waypoints)} waypoints')
     if args.check:
-        check = feasibility_check(ws, lambda m: None)
+        # the trainer's feasibility step (train_policies --check), every waypoint
+        check = pipeline.check_workspace(ws, log=lambda m: None)
         failed = [c for c in check if not c['feasible']]
         row['feasible'] = not failed
         margins = [c['dense_worst_margin'] for c in check if c['feasible']]
