@@ -159,3 +159,37 @@ def test_initial_policy_converges_from_1000_random_starts(paper_workspace, paper
     bound = np.sqrt(paper_workspace.alpha * paper_workspace.beta) * r0 ** 2
     assert np.all(np.isfinite(res.cost))
     assert np.all(res.cost >= bound * (1 - 1e-3))
+
+
+def test_margin_backoff_halves_every_goal_to_the_largest_feasible_level(paper_workspace,
+                                                                        paper_config,
+                                                                        paper_basis):
+    """At 0.6 m/s waypoint 2's rows are infeasible (test_cli_train.py); with backoff
+    every goal ends at the same halved margin, the largest 0.6 / 2^k at which all goals
+    are feasible: at twice that margin some goal has no safe field (exact NNLS)."""
+    from dataclasses import replace
+
+    from ahpf_nav_ros.core.qp import InfeasibleError, solve_ldp
+    from ahpf_nav_ros.core.safety import BoundarySample, initial_policy
+
+    panels, basis = paper_basis
+    config = replace(paper_config, safety_margin=0.6, margin_backoff=4, refine_rounds=0)
+    wp = paper_workspace.waypoint(2)
+    lines = []
+    policy, info = initial_policy(basis, panels, wp, config, log=lines.append)
+    assert any('margins lowered' in line for line in lines)
+    assert info['safety']['passed']
+    base = info['constraints'].base
+    assert np.allclose(base, base[0])
+    halvings = np.log2(0.6 / base[0])
+    assert 1 <= halvings <= 4 and halvings == pytest.approx(round(halvings))
+    points, normals = constraint_points(panels, config)
+    sample = BoundarySample.on(basis, points, normals)
+    infeasible = 0
+    for goal in policy.features.centers:
+        A, b = sample.rows(goal, 2 * base[0])
+        try:
+            solve_ldp(A, b)
+        except InfeasibleError:
+            infeasible += 1
+    assert infeasible >= 1

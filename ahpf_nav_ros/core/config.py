@@ -69,17 +69,21 @@ class TrainingConfig:
     safety_margin : float
         Required inward speed ``n . u`` at constraint points, m/s.
     margin_backoff : int
-        How often the margin of a training goal may be halved when its safety rows are
-        infeasible (only ``n . u > 0`` is required; the margin is a buffer).
+        How often the margin may be halved when some training goal's safety rows are
+        infeasible; all goals of the region are halved together (only ``n . u > 0`` is
+        required; the margin is a buffer).
     refine_rounds : int
         How often a waypoint whose safety failed is retried with its panels halved (in
-        length and offset) near the points where it failed.
+        length and offset) near the points where it failed, or, when the dense check
+        failed for a goal between the training goals, with one more goal per axis
+        (``rbf_grid + 1`` for that waypoint).
     refine_radius : float
         Radius around those points within which panels are refined, m.
     dense_factor : int
         Dense safety check: boundary points per constraint point.
     dense_goal_grid : int
-        Dense safety check: goals per axis over each region.
+        Dense safety check: goals per axis over each region (at least
+        ``2 * rbf_grid - 1``, so the goals half-way between training goals are in it).
     qp_solver : str
         Per-goal QP solver: ``'daqp'`` (dual active set, warm-started, exact to
         round-off; default), ``'nnls'`` (Lawson-Hanson least-distance programme, exact,

@@ -38,7 +38,7 @@ from ahpf_nav_ros.core.optimum import optimal_cost_field
 from ahpf_nav_ros.core.qp import InfeasibleError, solve_ldp_daqp
 from ahpf_nav_ros.core.rollout import rollout_policy
 from ahpf_nav_ros.core.safety import (BoundarySample, SafetyConstraints, constraint_points,
-                                      dense_sample, region_goal_grid, solve_with_cuts)
+                                      dense_check_goals, dense_sample, solve_with_cuts)
 
 
 def boundary_starts(workspace, count, inset=0.05):
@@ -208,7 +208,7 @@ class _Context:
         self.rng = rng
         self.dense_sample = dense if dense is not None else dense_sample(self.basis, panels,
                                                                          config)
-        self.dense_goals = region_goal_grid(waypoint, config.dense_goal_grid)
+        self.dense_goals = dense_check_goals(waypoint, config)
         self.s_dense = self.features(self.dense_goals)
 
     def design(self, j):

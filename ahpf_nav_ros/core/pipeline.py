@@ -23,6 +23,7 @@ import hashlib
 import json
 import os
 import time
+from dataclasses import replace
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -31,7 +32,7 @@ from ahpf_nav_ros.core import costs as cost_tables
 from ahpf_nav_ros.core.basis import build_basis
 from ahpf_nav_ros.core.config import TrainingConfig
 from ahpf_nav_ros.core.executors import emit, make_runner
-from ahpf_nav_ros.core.policy import FatasPolicy
+from ahpf_nav_ros.core.policy import FatasPolicy, goal_features_for
 from ahpf_nav_ros.core.policy_set import (FAILED, SCHEMA_VERSION, PolicySet,
                                           atomic_write, load_policy_file, policy_bytes,
                                           read_manifest, sha256_file, waypoint_file,
@@ -100,6 +101,7 @@ def _safe_initial(workspace, wid, config, log):
     """
     waypoint = workspace.waypoint(wid)
     refine = []
+    goal_steps = 0
     while True:
         panels, basis = build_basis(workspace, config, refine)
         log(f'[waypoint {wid}] {len(basis)} basis functions, {len(panels)} panels')
@@ -109,10 +111,21 @@ def _safe_initial(workspace, wid, config, log):
                 basis, panels, waypoint, config, log=lambda m: log(f'[waypoint {wid}]{m}'),
                 dense=dense, speed_law=config.speed_law,
                 gain=np.sqrt(workspace.alpha / workspace.beta))
-            return panels, basis, dense, initial, init_info, len(refine)
+            init_info['rbf_grid'] = config.rbf_grid
+            return panels, basis, dense, initial, init_info, len(refine) + goal_steps
         except UnsafeWaypointError as exc:
-            if len(refine) >= config.refine_rounds:
+            if len(refine) + goal_steps >= config.refine_rounds:
                 raise
+            if exc.kind == 'dense' and _between_training_goals(waypoint, config, exc.goal):
+                # the fields at the training goals are safe, their blend between them
+                # is not: the rows depend on the goal (through r^2), the weights only
+                # bilinearly; closer training goals make the blend's error smaller
+                goal_steps += 1
+                config = replace(config, rbf_grid=config.rbf_grid + 1)
+                log(f'[waypoint {wid}] not safe yet (dense, between the training goals, '
+                    f'at ({exc.goal[0]:.2f}, {exc.goal[1]:.2f})); '
+                    f'{config.rbf_grid} x {config.rbf_grid} training goals')
+                continue
             # finer panels where it failed: the field there must change faster than
             # the sources behind the panels let it
             refine.append((np.array([c[:2] for c in exc.conflicts]).reshape(-1, 2),
@@ -120,6 +133,12 @@ def _safe_initial(workspace, wid, config, log):
             where = ', '.join(f'({x:.2f}, {y:.2f})' for x, y, _ in exc.conflicts[:3])
             log(f'[waypoint {wid}] not safe yet ({exc.kind}, near {where}); refining the '
                 f'panels within {config.refine_radius:g} m of {len(exc.conflicts)} points')
+
+
+def _between_training_goals(waypoint, config, goal):
+    """Is ``goal`` (shape (2,), m) none of the waypoint's training goals?"""
+    centres = goal_features_for(waypoint, config).centers
+    return bool(np.min(np.linalg.norm(centres - np.asarray(goal)[None], axis=1)) > 1e-9)
 
 
 def _train_waypoint(workspace, wid, config, seed, log, progress):
@@ -130,6 +149,8 @@ def _train_waypoint(workspace, wid, config, seed, log, progress):
     waypoint = workspace.waypoint(wid)
     panels, basis, dense, initial, init_info, refinements = _safe_initial(workspace, wid,
                                                                           config, log)
+    # the dense check and the optimiser use the goal grid the initial policy needed
+    config = replace(config, rbf_grid=init_info['rbf_grid'])
     if progress:
         progress(1, total, 'initial policy')
     constraints = init_info.pop('constraints')

@@ -256,7 +256,8 @@ def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, con
 
 
 def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
-                   solver='daqp', duals=None, confirm=True, memo=None, keys=None, **kwargs):
+                   solver='daqp', duals=None, confirm=True, memo=None, keys=None,
+                   stop_at_first=False, **kwargs):
     """Solve the policy QP goal by goal, then ``W = pinv(S) Y``.
 
     With no more goals than features (``M <= F``) and ``S`` of full row rank, every
@@ -288,6 +289,10 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
         margin re-solves that goal only).
     keys : list, optional
         Per goal, what its QP depends on (with ``memo``).
+    stop_at_first : bool
+        Raise at the first infeasible goal instead of trying every goal (a caller that
+        will lower every margin anyway needs no more; each infeasible verdict costs
+        about a full solve).
     **kwargs
         Passed to :func:`solve_policy_qp`.
 
@@ -300,7 +305,8 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
     ------
     InfeasibleError
         If some goals' rows have no solution; ``goals`` lists their indices (every goal
-        is tried), ``goal`` the first.
+        is tried unless ``stop_at_first``), ``goal`` the first, ``duals`` the multipliers
+        of the goals solved so far (warm starts for a retry).
     """
     rows = []
     failed = []
@@ -327,6 +333,8 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
                 first_error = first_error or exc
                 rows.append(None)
                 new_duals.append(start)
+                if stop_at_first:
+                    break
                 continue
             new_duals.append(dual)
             if memo is not None and keys is not None:
@@ -344,6 +352,7 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
     if failed:
         first_error.goal = failed[0]
         first_error.goals = failed
+        first_error.duals = new_duals
         raise first_error
     W_free = np.linalg.pinv(features) @ np.array(rows)
     worst = min(float(np.min(blk.A @ (W_free.T @ s) - blk.b))

@@ -171,6 +171,16 @@ class BoundarySample:
         return A, b
 
 
+def dense_check_goals(waypoint, config):
+    """The dense check's goals over a region, shape (G, 2), metres.
+
+    A ``dense_goal_grid`` square grid, finer when the goal features are: at least
+    ``2 * rbf_grid - 1`` per side, so that the check also sees every goal half-way
+    between neighbouring training goals, where an interpolated field is least safe.
+    """
+    return region_goal_grid(waypoint, max(config.dense_goal_grid, 2 * config.rbf_grid - 1))
+
+
 def region_goal_grid(waypoint, count):
     """A ``count x count`` grid of goals over a region, edges included, (count^2, 2)."""
     return region_grid(waypoint, count)[2]
@@ -254,7 +264,7 @@ def dense_check(policy, panels, waypoint, config, sample=None):
     """
     if sample is None:
         sample = dense_sample(policy.basis, panels, config)
-    goals = region_goal_grid(waypoint, config.dense_goal_grid)
+    goals = dense_check_goals(waypoint, config)
     margins = sample.margins(goals, policy.weights(goals))
     j, i = np.unravel_index(np.argmin(margins), margins.shape)
     worst = float(margins[j, i])
@@ -410,7 +420,7 @@ def conflict_points(sample, certificate, count=8):
 
 
 def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=None,
-               solver='daqp', margins=None, confirm=True):
+               solver='daqp', margins=None, confirm=True, stop_at_first=False):
     """Solve a policy QP whose fields are safe at every (goal, constraint point) pair.
 
     Per goal when there are no more goals than goal features (the usual case: the
@@ -435,6 +445,8 @@ def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=Non
         Required inward speed per goal (default ``constraints.margins``), m/s.
     confirm : bool
         Have an infeasibility confirmed and certified by NNLS (see :mod:`.qp`).
+    stop_at_first : bool
+        Per-goal split: raise at the first infeasible goal (see :func:`.solve_per_goal`).
 
     Returns
     -------
@@ -458,7 +470,8 @@ def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=Non
         return solve_per_goal(blocks, s_goals, ridge=ridge, min_norm=fit is None,
                               warm_start=warm_start, solver=solver,
                               duals=constraints.duals, confirm=confirm,
-                              memo=constraints.memo, keys=keys, **kwargs)
+                              memo=constraints.memo, keys=keys,
+                              stop_at_first=stop_at_first, **kwargs)
     return solve_policy_qp(blocks, ridge=ridge, min_norm=fit is None, warm_start=warm_start)
 
 
@@ -475,11 +488,14 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
     ``cutting_plane_rounds`` times. If raised margins make the rows infeasible, the
     base margins are restored.
 
-    With ``backoff > 0`` (the initial policy), a goal whose rows are infeasible in the
-    first round has its base margin halved, up to ``backoff`` times: the margin a map
-    admits depends on how closely the basis can follow the flow around its obstacles
-    (on the suite's maps linear programmes put it anywhere from 0.008 to over 0.1 m/s),
-    and only ``n . u > 0`` is required for safety.
+    With ``backoff > 0`` (the initial policy), when some goal's rows are infeasible in
+    the first round, every goal's base margin is halved, up to ``backoff`` times: the
+    margin a map admits depends on how closely the basis can follow the flow around its
+    obstacles (on the suite's maps linear programmes put it anywhere from 0.008 to over
+    0.1 m/s), and only ``n . u > 0`` is required for safety. The goals of a region share
+    one margin so that the halving can stop at the first infeasible goal: on a 1,000-panel
+    map each infeasible verdict costs about a full solve (10 s), and trying all nine
+    goals at every halving took minutes per waypoint.
 
     Parameters
     ----------
@@ -501,7 +517,7 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
         Have an infeasibility of the first round confirmed and certified by NNLS (the
         later rounds' raised margins are only ever reset).
     backoff : int
-        Margin halvings allowed per goal in the first round.
+        Margin halvings allowed in the first round (all goals together).
 
     Returns
     -------
@@ -517,13 +533,13 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
     """
     features = policy_template.features
     goals = features.centers
-    dense_goals = region_goal_grid(waypoint, config.dense_goal_grid)
+    dense_goals = dense_check_goals(waypoint, config)
     nearest = np.argmin(np.sum((dense_goals[:, None] - goals[None]) ** 2, axis=2), axis=1)
     per_panel = config.safety_points_per_panel * config.dense_factor
     s_dense = features(dense_goals)
     rounds = []
     W = None
-    halvings = np.zeros(len(goals), dtype=int)
+    halvings = 0
     if max_rounds is None:
         max_rounds = config.cutting_plane_rounds
     round_index = 0
@@ -531,9 +547,11 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
         try:
             # DAQP's verdict is trusted while margins back off; only a final one is
             # confirmed (and certified) by NNLS, far slower on large maps, below
+            lowering = W is None and halvings < backoff
             result = solve_safe(features, goals, constraints, fit=fit, ridge=config.ridge,
                                 warm_start=W if W is not None else warm_start,
-                                solver=config.qp_solver, confirm=False)
+                                solver=config.qp_solver, confirm=False,
+                                stop_at_first=lowering)
         except InfeasibleError as exc:
             j = getattr(exc, 'goal', None)
             raised = not np.allclose(constraints.margins, constraints.base)
@@ -541,22 +559,18 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
                 # raised margins went too far: back to the base ones
                 constraints.margins[:] = constraints.base
                 continue
-            lowerable = [g for g in getattr(exc, 'goals', [j]) if g is not None
-                         and halvings[g] < backoff]
-            if lowerable:
-                # the base margin (with the cuts so far) is too much for these goals
-                for g in lowerable:
-                    halvings[g] += 1
-                    constraints.base[g] *= 0.5
-                    constraints.margins[g] = constraints.base[g]
+            if lowering and j is not None:
+                # the base margin (with the cuts so far) is too much for goal j
+                halvings += 1
+                constraints.base *= 0.5
+                constraints.margins[:] = constraints.base
+                if getattr(exc, 'duals', None) is not None:
+                    constraints.duals = exc.duals
                 if log:
-                    log('  infeasible for ' + ', '.join(
-                        f'({goals[g][0]:.2f}, {goals[g][1]:.2f})' for g in lowerable)
-                        + ': margins lowered to ' + ', '.join(
-                        f'{constraints.base[g]:.4f}' for g in lowerable) + ' m/s')
+                    log(f'  infeasible for ({goals[j][0]:.2f}, {goals[j][1]:.2f}) at '
+                        f'{2 * constraints.base[j]:.4f} m/s: margins lowered to '
+                        f'{constraints.base[j]:.4f} m/s')
                 continue
-            j = next(g for g in getattr(exc, 'goals', [j]) if halvings[g] >= backoff) \
-                if j is not None else None
             if W is not None:
                 break
             if not confirm or j is None or exc.certificate is not None:
@@ -680,7 +694,7 @@ def initial_policy(basis, panels, waypoint, config, log=None, dense=None, speed_
     policy = template.with_weights(W)
     report = dense_check(policy, panels, waypoint, config, sample=dense)
     if not report.passed:
-        goals = region_goal_grid(waypoint, config.dense_goal_grid)
+        goals = dense_check_goals(waypoint, config)
         margins = dense.margins(goals, policy.weights(goals))
         raise UnsafeWaypointError(waypoint.id, report.worst_goal, report.worst_margin,
                                   worst_points(dense, margins), kind='dense')
