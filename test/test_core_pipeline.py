@@ -1,13 +1,16 @@
 """An interrupted training run leaves the previous policy directory loadable."""
 
+import os
 import shutil
 from dataclasses import replace
 
 import numpy as np
 import pytest
+import yaml
 
 from ahpf_nav_ros.core.pipeline import train_workspace
 from ahpf_nav_ros.core.policy_set import PolicySet
+from conftest import PAPER_YAML
 
 
 def test_interrupt_before_commit_keeps_the_old_directory(
@@ -32,3 +35,44 @@ def test_interrupt_before_commit_keeps_the_old_directory(
     pts = np.random.default_rng(1).uniform(0.2, 4.8, (50, 2))
     goal = paper_workspace.waypoint(2).center
     np.testing.assert_array_equal(reloaded.velocity(pts, goal), old_set.velocity(pts, goal))
+
+
+def _wide_regions(paper_workspace):
+    """The paper workspace with 1.2 m regions and a 2 x 2 goal grid: waypoint 2's
+    fields are safe at its four training goals but not half-way between them."""
+    from ahpf_nav_ros.core.workspace import Workspace
+
+    data = yaml.safe_load(open(PAPER_YAML, encoding='utf-8'))
+    for wp in data['waypoints']:
+        wp['size'] = [1.2, 1.2]
+    data['training'] = {'rbf_grid': 2, 'refine_rounds': 1}
+    return Workspace.from_dict(data, base_dir=os.path.dirname(PAPER_YAML))
+
+
+def test_a_dense_failure_between_training_goals_adds_goals(paper_workspace, tmp_path):
+    from ahpf_nav_ros.core.basis import build_basis
+    from ahpf_nav_ros.core.pipeline import check_waypoint
+    from ahpf_nav_ros.core.policy import goal_features_for
+    from ahpf_nav_ros.core.safety import dense_check, dense_check_goals
+
+    ws = _wide_regions(paper_workspace)
+    config = ws.training_config
+    coarse = check_waypoint(ws, 2, replace(config, refine_rounds=0), log=lambda m: None)
+    assert not coarse['feasible']
+    assert coarse['details']['kind'] == 'dense'
+    worst = np.asarray(coarse['details']['goal'])
+    centres = goal_features_for(ws.waypoint(2), config).centers
+    assert len(centres) == 4
+    assert np.min(np.linalg.norm(centres - worst, axis=1)) > 1e-6
+
+    lines = []
+    train_workspace(ws, tmp_path, config=replace(config, method='initial'), waypoints=[2],
+                    log=lines.append)
+    assert any('3 x 3 training goals' in line for line in lines)
+    policy = PolicySet.load(tmp_path).policy(2)
+    assert len(policy.features.centers) == 9
+    # the finer grid's dense check (5 x 5 goals: every half-way goal of 3 x 3) passes
+    finer = replace(config, rbf_grid=3)
+    assert len(dense_check_goals(ws.waypoint(2), finer)) == 25
+    panels, _ = build_basis(ws, config)
+    assert dense_check(policy, panels, ws.waypoint(2), finer).passed
