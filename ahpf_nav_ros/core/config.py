@@ -166,7 +166,7 @@ class TrainingConfig:
     dense_factor: int = 10
     dense_goal_grid: int = 5
     qp_solver: str = 'daqp'
-    cutting_plane_rounds: int = 8
+    cutting_plane_rounds: int = 16
     ridge: float = 1e-6
     rollout_max_time: float = 60.0
     rollout_max_step: float = 0.25
