@@ -37,25 +37,26 @@ def test_interrupt_before_commit_keeps_the_old_directory(
     np.testing.assert_array_equal(reloaded.velocity(pts, goal), old_set.velocity(pts, goal))
 
 
-def _wide_regions(paper_workspace):
+def _wide_regions():
     """The paper workspace with 1.2 m regions and a 2 x 2 goal grid: waypoint 2's
     fields are safe at its four training goals but not half-way between them."""
     from ahpf_nav_ros.core.workspace import Workspace
 
-    data = yaml.safe_load(open(PAPER_YAML, encoding='utf-8'))
+    with open(PAPER_YAML, encoding='utf-8') as stream:
+        data = yaml.safe_load(stream)
     for wp in data['waypoints']:
         wp['size'] = [1.2, 1.2]
     data['training'] = {'rbf_grid': 2, 'refine_rounds': 1}
     return Workspace.from_dict(data, base_dir=os.path.dirname(PAPER_YAML))
 
 
-def test_a_dense_failure_between_training_goals_adds_goals(paper_workspace, tmp_path):
+def test_a_dense_failure_between_training_goals_adds_goals(tmp_path):
     from ahpf_nav_ros.core.basis import build_basis
     from ahpf_nav_ros.core.pipeline import check_waypoint
     from ahpf_nav_ros.core.policy import goal_features_for
     from ahpf_nav_ros.core.safety import dense_check, dense_check_goals
 
-    ws = _wide_regions(paper_workspace)
+    ws = _wide_regions()
     config = ws.training_config
     coarse = check_waypoint(ws, 2, replace(config, refine_rounds=0), log=lambda m: None)
     assert not coarse['feasible']

@@ -102,10 +102,13 @@ def _safe_initial(workspace, wid, config, log):
     waypoint = workspace.waypoint(wid)
     refine = []
     goal_steps = 0
+    panels = None
     while True:
-        panels, basis = build_basis(workspace, config, refine)
-        log(f'[waypoint {wid}] {len(basis)} basis functions, {len(panels)} panels')
-        dense = dense_sample(basis, panels, config)
+        if panels is None:
+            # a finer goal grid keeps the basis and its dense sample; refined panels don't
+            panels, basis = build_basis(workspace, config, refine)
+            log(f'[waypoint {wid}] {len(basis)} basis functions, {len(panels)} panels')
+            dense = dense_sample(basis, panels, config)
         try:
             initial, init_info = initial_policy(
                 basis, panels, waypoint, config, log=lambda m: log(f'[waypoint {wid}]{m}'),
@@ -130,6 +133,7 @@ def _safe_initial(workspace, wid, config, log):
             # the sources behind the panels let it
             refine.append((np.array([c[:2] for c in exc.conflicts]).reshape(-1, 2),
                            config.refine_radius))
+            panels = None
             where = ', '.join(f'({x:.2f}, {y:.2f})' for x, y, _ in exc.conflicts[:3])
             log(f'[waypoint {wid}] not safe yet ({exc.kind}, near {where}); refining the '
                 f'panels within {config.refine_radius:g} m of {len(exc.conflicts)} points')
