@@ -5,9 +5,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ahpf_nav_ros.core.optimise import FreeGrid, _cyclic_projection, optimise_policy
+from ahpf_nav_ros.core.optimise import (FreeGrid, _Context, _cyclic_projection,
+                                        first_fit_starts, optimise_policy)
 from ahpf_nav_ros.core.rollout import rollout_policy
-from ahpf_nav_ros.core.safety import dense_check
+from ahpf_nav_ros.core.safety import dense_check, solve_safe
 
 # Small but real: few starts, three rounds, on waypoint 4 (the cheapest to optimise).
 SMALL = dict(iterations=3, boundary_starts=24, grid_spacing=0.1)
@@ -112,3 +113,28 @@ def test_eikonal_warm_start_fits_the_optimal_field_safely(paper_workspace, paper
     assert labels == ['initial', 'eikonal fit']
     assert opt['history'][1]['mean_cost'] < 0.8 * opt['history'][0]['mean_cost']
     assert dense_check(policy, panels, wp, config).passed
+
+
+def test_the_first_fit_starts_each_goal_from_its_neighbours_fit(paper_workspace,
+                                                                paper_config, paper_basis,
+                                                                paper_initial):
+    # the same exact solution, in fewer DAQP iterations than from the minimum-norm
+    # multipliers, whose active sets are about half the fit's
+    panels, _ = paper_basis
+    config = replace(paper_config, **SMALL)
+    initial, info = paper_initial[2]
+    ctx = _Context(paper_workspace, initial, panels, paper_workspace.waypoint(2), config,
+                   seed=0, constraints=info['constraints'])
+    _, res, goals_per = ctx.evaluate(initial)
+    fit = ctx.fit_terms(*ctx.targets_from_rollouts(res, goals_per))
+    solved = {}
+    for name, duals in (('min-norm', info['constraints'].duals),
+                        ('chained', first_fit_starts(info['constraints'].duals))):
+        constraints = ctx.constraints.copy()
+        constraints.duals = duals
+        solved[name] = solve_safe(initial.features, ctx.goals, constraints, fit=fit,
+                                  ridge=config.ridge, solver='daqp', confirm=False)
+    assert ctx.constraints.duals[1:] == [None] * (len(ctx.goals) - 1)
+    np.testing.assert_allclose(solved['chained'].W_free, solved['min-norm'].W_free,
+                               rtol=0, atol=1e-8 * np.abs(solved['min-norm'].W_free).max())
+    assert solved['chained'].iterations < solved['min-norm'].iterations

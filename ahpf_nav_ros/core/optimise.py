@@ -174,6 +174,31 @@ class FreeGrid:
         return grad[self.free], valid[self.free]
 
 
+def first_fit_starts(min_norm_duals):
+    """DAQP warm starts of the first improvement fit, one entry per training goal.
+
+    The initial policy leaves each goal's minimum-norm multipliers, but a fit presses
+    against about twice as many rows (on gen-01 waypoint 1, ~500 of 540 against ~260).
+    A neighbouring goal's fit shares far more of that active set, so only the first
+    goal starts from its minimum-norm multipliers; ``None`` makes every later goal
+    start from the goal solved before it (:func:`.qp.solve_per_goal`). Later fits
+    start from their own previous fit. Measured there: the first round's nine fits
+    took 18.1 s from the minimum-norm starts and 6.5 s chained (2,000 DAQP iterations
+    per goal against 100-600).
+
+    Parameters
+    ----------
+    min_norm_duals : list of ndarray or None
+        Per training goal, shape (R,).
+
+    Returns
+    -------
+    list
+        Same length; only the first entry kept.
+    """
+    return list(min_norm_duals[:1]) + [None] * (len(min_norm_duals) - 1)
+
+
 class _Context:
     """What every improvement step of one waypoint shares."""
 
@@ -202,6 +227,8 @@ class _Context:
                                             np.full(len(self.goals), config.safety_margin))
         # a copy: the caller's constraints (the initial policy's) stay as they were
         self.constraints = constraints.copy()
+        if self.constraints.duals:
+            self.constraints.duals = first_fit_starts(self.constraints.duals)
         # basis gradients on the grid, shared by every goal's design matrix
         self.grid_grad = self.basis.gradient(self.grid)
         self.base = [-(self.grid - g) for g in self.goals]
@@ -257,19 +284,24 @@ class _Context:
             mean = np.inf if not ok.any() else mean * (1 + (~ok).mean())
         return mean, res, all_g
 
-    def fit(self, targets, weights_valid, warm):
-        """Constrained least squares of the field to per-goal grid targets.
-
-        The cuts this fit adds stay in :attr:`constraints` for the later fits.
-        """
+    def fit_terms(self, targets, weights_valid):
+        """Per training goal, the fit term ``(B, c, weight)`` on the valid grid cells."""
         fit = []
         for j in range(len(self.goals)):
             valid = np.repeat(weights_valid[j], 2)
             B = self.design(j)[valid]
             c = (targets[j] - self.base[j]).ravel()[valid]
             fit.append((B, c, 1.0 / max(valid.sum(), 1)))
+        return fit
+
+    def fit(self, targets, weights_valid, warm):
+        """Constrained least squares of the field to per-goal grid targets.
+
+        The cuts this fit adds stay in :attr:`constraints` for the later fits.
+        """
         W, _ = solve_with_cuts(self.initial, self.waypoint, self.cfg, self.constraints,
-                               self.dense_sample, fit=fit, warm_start=warm, max_rounds=1)
+                               self.dense_sample, fit=self.fit_terms(targets, weights_valid),
+                               warm_start=warm, max_rounds=1)
         return W
 
     def targets_from_rollouts(self, res, goals_per_traj):

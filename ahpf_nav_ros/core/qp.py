@@ -86,7 +86,11 @@ class GoalBlock:
 
 @dataclass
 class QpResult:
-    """Solution and statistics of one policy QP."""
+    """Solution and statistics of one policy QP.
+
+    ``iterations`` counts the solver's own steps: DAQP's active-set iterations, OSQP's
+    ADMM iterations; for NNLS, which does not report them, the active rows.
+    """
 
     W_free: np.ndarray
     status: str
@@ -189,7 +193,7 @@ def solve_ldp_daqp(G, h, dual_start=None, confirm=True):
     return x, np.zeros(len(h)), iterations
 
 
-def solve_lsi(B, c, ridge, G, h, solver='nnls', dual_start=None, confirm=True):
+def solve_lsi(B, c, ridge, G, h, solver='nnls', dual_start=None, confirm=True, info=None):
     """Constrained least squares ``min ||B x - c||^2 + ridge ||x||^2  s.t.  G x >= h``.
 
     Reduced to a least-distance programme (Lawson and Hanson): with
@@ -210,6 +214,8 @@ def solve_lsi(B, c, ridge, G, h, solver='nnls', dual_start=None, confirm=True):
         DAQP warm start (the rows keep their meaning under the change of variables).
     confirm : bool
         See :func:`solve_ldp_daqp`.
+    info : dict, optional
+        ``'daqp'``: receives ``iterations``, DAQP's active-set iterations.
 
     Returns
     -------
@@ -227,7 +233,9 @@ def solve_lsi(B, c, ridge, G, h, solver='nnls', dual_start=None, confirm=True):
     G_z /= scale[:, None]
     h = h / scale
     if solver == 'daqp':
-        z, duals, _ = solve_ldp_daqp(G_z, h - G_z @ d, dual_start, confirm)
+        z, duals, iterations = solve_ldp_daqp(G_z, h - G_z @ d, dual_start, confirm)
+        if info is not None:
+            info['iterations'] = iterations
         return linalg.solve_triangular(R, z + d), duals
     z, active = solve_ldp(G_z, h - G_z @ d)
     return linalg.solve_triangular(R, z + d), active
@@ -239,19 +247,20 @@ def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, con
     duals = None
     if min_norm or blk.B is None:
         if solver == 'daqp':
-            y, duals, _ = solve_ldp_daqp(blk.A, blk.b, dual_start, confirm)
-            active = int(np.count_nonzero(duals))
+            y, duals, iterations = solve_ldp_daqp(blk.A, blk.b, dual_start, confirm)
         else:
-            y, active = solve_ldp(blk.A, blk.b)
+            y, iterations = solve_ldp(blk.A, blk.b)
     else:
         w = np.sqrt(blk.weight)
-        y, active = solve_lsi(w * blk.B, w * blk.c, max(ridge, 1e-12), blk.A, blk.b,
-                              solver=solver, dual_start=dual_start, confirm=confirm)
+        info = {}
+        y, iterations = solve_lsi(w * blk.B, w * blk.c, max(ridge, 1e-12), blk.A, blk.b,
+                                  solver=solver, dual_start=dual_start, confirm=confirm,
+                                  info=info)
         if solver == 'daqp':
-            duals, active = active, int(np.count_nonzero(active))
+            duals, iterations = iterations, info['iterations']
     elapsed = time.perf_counter() - t0
     margin = float(np.min(blk.A @ y - blk.b))
-    return QpResult(y[None, :], 'solved', elapsed, 0.0, active, len(y), len(blk.b),
+    return QpResult(y[None, :], 'solved', elapsed, 0.0, iterations, len(y), len(blk.b),
                     int(blk.A.size), margin), duals
 
 
