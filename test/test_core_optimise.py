@@ -138,3 +138,24 @@ def test_the_first_fit_starts_each_goal_from_its_neighbours_fit(paper_workspace,
     np.testing.assert_allclose(solved['chained'].W_free, solved['min-norm'].W_free,
                                rtol=0, atol=1e-8 * np.abs(solved['min-norm'].W_free).max())
     assert solved['chained'].iterations < solved['min-norm'].iterations
+
+
+def test_a_fit_on_few_target_cells_is_solved_not_called_infeasible(tmp_path):
+    # gen-06 waypoint 1: its first rollouts give targets on 436 grid cells for 504 basis
+    # functions, B^T B is nearly singular, and DAQP called the fit's rows infeasible
+    # although the initial policy had just met them: the optimiser stopped at once
+    from ahpf_nav_ros.core import map_suite
+    from ahpf_nav_ros.core.pipeline import _safe_initial
+
+    ws = map_suite.load('gen-06', str(tmp_path)).workspace
+    config = ws.training_config
+    panels, _, dense, initial, info, _ = _safe_initial(ws, 1, config, log=lambda m: None)
+    ctx = _Context(ws, initial, panels, ws.waypoint(1), config, seed=0, dense=dense,
+                   constraints=info['constraints'])
+    _, res, goals_per = ctx.evaluate(initial)
+    targets, valid = ctx.targets_from_rollouts(res, goals_per)
+    assert min(v.sum() for v in valid) < len(initial.basis)
+    result = solve_safe(initial.features, ctx.goals, ctx.constraints.copy(),
+                        fit=ctx.fit_terms(targets, valid), ridge=config.ridge, solver='daqp',
+                        confirm=False)
+    assert result.worst_row_margin > -1e-6

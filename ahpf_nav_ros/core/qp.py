@@ -40,6 +40,8 @@ DAQP_SETTINGS = {'primal_tol': 1e-10, 'dual_tol': 1e-14, 'eps_prox': 0.0,
                  'iter_limit': 200000}
 DAQP_OPTIMAL = 1
 DAQP_INFEASIBLE = -1
+#: Least ridge of a per-goal fit, relative to ``||B||_F^2`` (see :func:`_fit_exact`).
+FIT_RELATIVE_RIDGE = 1e-8
 
 
 class InfeasibleError(RuntimeError):
@@ -241,6 +243,29 @@ def solve_lsi(B, c, ridge, G, h, solver='nnls', dual_start=None, confirm=True, i
     return linalg.solve_triangular(R, z + d), active
 
 
+def _fit_exact(blk, ridge, solver, dual_start, confirm):
+    """One goal's constrained fit; returns ``(y, duals or None, iterations)``.
+
+    The fit is solved on the rows transformed by ``R^{-1}`` (``R^T R = B^T B + ridge
+    I``), so the ridge is at least :data:`FIT_RELATIVE_RIDGE` ``||B||_F^2``: ``B`` grows
+    with the map (its entries carry ``r^2``), and where few grid cells have a target
+    ``B^T B`` is nearly singular (cond 2e9 on gen-06 waypoint 1, 436 cells for 504
+    columns). There, with the absolute ridge alone, DAQP took 1,000-7,500 iterations per
+    goal (134 s for nine goals), called rows infeasible that the minimum-norm QP had just
+    met, and returned a field 20 m/s short of them; with the relative ridge every goal
+    met its rows to 1e-8 m/s in 15 s.
+    """
+    w = np.sqrt(blk.weight)
+    B = w * blk.B
+    ridge = max(ridge, 1e-12, FIT_RELATIVE_RIDGE * float(np.einsum('ij,ij->', B, B)))
+    info = {'iterations': 0}
+    y, extra = solve_lsi(B, w * blk.c, ridge, blk.A, blk.b, solver=solver,
+                         dual_start=dual_start, confirm=confirm, info=info)
+    if solver == 'daqp':
+        return y, extra, info['iterations']
+    return y, None, extra
+
+
 def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, confirm=True):
     """One goal's QP exactly; returns ``(QpResult, duals or None)``."""
     t0 = time.perf_counter()
@@ -251,13 +276,7 @@ def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, con
         else:
             y, iterations = solve_ldp(blk.A, blk.b)
     else:
-        w = np.sqrt(blk.weight)
-        info = {}
-        y, iterations = solve_lsi(w * blk.B, w * blk.c, max(ridge, 1e-12), blk.A, blk.b,
-                                  solver=solver, dual_start=dual_start, confirm=confirm,
-                                  info=info)
-        if solver == 'daqp':
-            duals, iterations = iterations, info['iterations']
+        y, duals, iterations = _fit_exact(blk, ridge, solver, dual_start, confirm)
     elapsed = time.perf_counter() - t0
     margin = float(np.min(blk.A @ y - blk.b))
     return QpResult(y[None, :], 'solved', elapsed, 0.0, iterations, len(y), len(blk.b),
