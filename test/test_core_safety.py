@@ -193,3 +193,21 @@ def test_margin_backoff_halves_every_goal_to_the_largest_feasible_level(paper_wo
         except InfeasibleError:
             infeasible += 1
     assert infeasible >= 1
+
+
+def test_margins_raised_by_an_earlier_solve_fall_back_to_the_base_ones(
+        paper_workspace, paper_config, paper_basis, paper_initial):
+    """The optimiser's fits keep the margins earlier fits raised; raised too far they
+    made its next fit's first round infeasible and policy iteration stopped there."""
+    from ahpf_nav_ros.core.safety import dense_sample, solve_with_cuts
+
+    panels, basis = paper_basis
+    policy, info = paper_initial[2]
+    constraints = info['constraints'].copy()
+    # 1.2 m/s: waypoint 2's rows are infeasible from 0.6 m/s on (test above)
+    constraints.margins = 12.0 * constraints.base
+    W, rounds = solve_with_cuts(policy, paper_workspace.waypoint(2), paper_config,
+                                constraints, dense_sample(basis, panels, paper_config),
+                                max_rounds=0)
+    assert np.all(np.isfinite(W)) and rounds[0]['dense_worst_margin'] > 0
+    np.testing.assert_array_equal(constraints.margins, constraints.base)

@@ -555,8 +555,9 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
         except InfeasibleError as exc:
             j = getattr(exc, 'goal', None)
             raised = not np.allclose(constraints.margins, constraints.base)
-            if W is not None and raised:
-                # raised margins went too far: back to the base ones
+            if raised:
+                # raised margins went too far (in this call's rounds, or in an earlier
+                # fit's: the optimiser's constraints keep them): back to the base ones
                 constraints.margins[:] = constraints.base
                 continue
             if lowering and j is not None:
