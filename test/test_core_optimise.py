@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ahpf_nav_ros.core.optimise import (FreeGrid, _Context, _cyclic_projection,
-                                        first_fit_starts, optimise_policy)
+                                        first_fit_starts, optimise_policy, step_floor)
 from ahpf_nav_ros.core.rollout import rollout_policy
 from ahpf_nav_ros.core.safety import dense_check, solve_safe
 
@@ -159,3 +159,11 @@ def test_a_fit_on_few_target_cells_is_solved_not_called_infeasible(tmp_path):
                         fit=ctx.fit_terms(targets, valid), ridge=config.ridge, solver='daqp',
                         confirm=False)
     assert result.worst_row_margin > -1e-6
+
+
+def test_the_step_floor_is_a_quarter_margin_or_half_a_lower_initial_worst():
+    # an initial policy far above a quarter of the margin keeps that buffer; one below
+    # it may lose half of its own worst, so that iterates are not pinned at it
+    assert step_floor(0.09, 0.1) == pytest.approx(0.025)
+    assert step_floor(0.025, 0.1) == pytest.approx(0.025)
+    assert step_floor(0.0033, 0.1) == pytest.approx(0.00165)

@@ -174,6 +174,30 @@ class FreeGrid:
         return grad[self.free], valid[self.free]
 
 
+def step_floor(initial_worst, safety_margin):
+    """The least dense-check inward speed an optimiser iterate may have, m/s.
+
+    A quarter of the target margin; where the initial policy's worst is below that
+    (margins lowered by backoff, or cuts that stopped just above zero), half of it.
+    Keeping the worst at the initial policy's own level instead pinned the iterates: a
+    fit lower at that one (point, goal) pair got a step of 0, and on gen-06 waypoint 3
+    (initial worst +0.0033 m/s) policy iteration stopped after one round.
+
+    Parameters
+    ----------
+    initial_worst : float
+        The initial policy's worst dense-check inward speed, m/s (> 0).
+    safety_margin : float
+        ``TrainingConfig.safety_margin``, m/s.
+
+    Returns
+    -------
+    float
+    """
+    quarter = 0.25 * safety_margin
+    return quarter if initial_worst >= quarter else 0.5 * initial_worst
+
+
 def first_fit_starts(min_norm_duals):
     """DAQP warm starts of the first improvement fit, one entry per training goal.
 
@@ -237,6 +261,8 @@ class _Context:
                                                                          config)
         self.dense_goals = dense_check_goals(waypoint, config)
         self.s_dense = self.features(self.dense_goals)
+        self.step_floor = step_floor(float(self.dense(initial.W_free).min()),
+                                     config.safety_margin)
 
     def design(self, j):
         """Fit design of training goal ``j`` on the grid, shape (2 N, K)."""
@@ -251,8 +277,8 @@ class _Context:
 
         The inward speed at every dense (point, goal) pair is linear in ``W``, so along
         ``W_cur + t (W_new - W_cur)`` it is a line in ``t``: the step that keeps every
-        pair above ``floor`` (a quarter of the target margin, or the current worst if
-        that is lower, so the worst never decreases below it) is exact, not a guess.
+        pair above :attr:`step_floor` (or the current worst, if that is lower) is exact,
+        not a guess.
 
         Returns
         -------
@@ -262,7 +288,7 @@ class _Context:
         """
         m_cur = self.dense(W_cur)
         m_new = self.dense(W_new)
-        floor = min(float(m_cur.min()), 0.25 * self.cfg.safety_margin)
+        floor = min(float(m_cur.min()), self.step_floor)
         short = m_new < floor
         t = eta
         if short.any():
