@@ -87,6 +87,16 @@ def test_policy_set_queries(paper_policy_dir, paper_workspace):
     np.testing.assert_array_equal(b, ps.policy(3).velocity([2.0, 2.0], [1.0, 4.0]))
 
 
+def assert_same_report(got, want):
+    """Equal dicts, floats (also inside lists) to 1e-9 relative."""
+    assert got.keys() == want.keys()
+    for key, value in want.items():
+        if isinstance(value, (float, list)):
+            assert got[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+        else:
+            assert got[key] == value, key
+
+
 def test_manifest_contents(paper_policy_dir, paper_workspace, paper_initial, paper_config):
     out, ps, _ = paper_policy_dir
     manifest = read_json(os.path.join(out, MANIFEST))
@@ -97,7 +107,8 @@ def test_manifest_contents(paper_policy_dir, paper_workspace, paper_initial, pap
     assert [e['id'] for e in manifest['waypoints']] == [1, 2, 3, 4]
     for entry in manifest['waypoints']:
         assert entry['safety']['passed'] is True
-        assert entry['safety'] == paper_initial[entry['id']][1]['safety']
+        # the trainer runs BLAS on one thread, the fixture on all: equal up to round-off
+        assert_same_report(entry['safety'], paper_initial[entry['id']][1]['safety'])
         # numeric arrays only: loadable without pickle
         with np.load(os.path.join(out, entry['file']), allow_pickle=False) as arrays:
             assert all(arrays[k].dtype.kind in 'fiu' for k in arrays.files)
