@@ -107,7 +107,7 @@ def test_manifest_contents(paper_policy_dir, paper_workspace, paper_initial, pap
     assert [e['id'] for e in manifest['waypoints']] == [1, 2, 3, 4]
     for entry in manifest['waypoints']:
         assert entry['safety']['passed'] is True
-        # the trainer runs BLAS on one thread, the fixture on all: equal up to round-off
+        # computed apart (the trainer runs BLAS on one thread): equal up to round-off
         assert_same_report(entry['safety'], paper_initial[entry['id']][1]['safety'])
         # numeric arrays only: loadable without pickle
         with np.load(os.path.join(out, entry['file']), allow_pickle=False) as arrays:
