@@ -131,14 +131,23 @@ def uniform_in(polygon, count, rng):
     return out[:count]
 
 
-def random_trajectories(entry, policy_set, trials, seed):
+def random_trajectories(entry, policy_set, trials, seed, max_time=None):
     """Roll out ``trials`` random start/goal pairs; count those touching blocked space.
+
+    Parameters
+    ----------
+    max_time : float, optional
+        Seconds of robot time before a trajectory counts as timed out (default: the
+        workspace's ``rollout_max_time``).
 
     Returns
     -------
     dict
         ``trials``, ``left`` (touching blocked), ``timed_out``, ``examples`` (up to five
-        ``[start, goal]`` pairs that left).
+        ``[start, goal]`` pairs that left), and per waypoint id (string keys, as in the
+        JSON) ``trials_by_waypoint`` and ``timed_out_by_waypoint``, with
+        ``timed_out_examples`` (up to five ``[start, goal, id]``): a field that stalls
+        trajectories shows up under its own waypoint.
     """
     ws = entry.workspace
     config = ws.training_config
@@ -147,8 +156,11 @@ def random_trajectories(entry, policy_set, trials, seed):
     starts = uniform_in(ws.free_space, trials, rng)
     which = rng.integers(len(ids), size=trials)
     collides = entry.collision_test()
+    if max_time is None:
+        max_time = config.rollout_max_time
     left = timed_out = 0
-    examples = []
+    examples, stalled = [], []
+    by_wp, stalled_by_wp = {}, {}
     for k, wid in enumerate(ids):
         rows = np.flatnonzero(which == k)
         if not len(rows):
@@ -160,14 +172,20 @@ def random_trajectories(entry, policy_set, trials, seed):
         policy = policy_set.policy(wid)
         res = rollout(policy_field(policy, goals), starts[rows], goals,
                       ws.alpha, ws.beta, contains=lambda p: ~collides(p),
-                      max_time=config.rollout_max_time, max_step=JUDGE_STEP,
+                      max_time=max_time, max_step=JUDGE_STEP,
                       max_dt=JUDGE_DT, tolerance=config.rollout_tolerance,
                       tail=policy.speed_law)
         out = np.flatnonzero(res.status == LEFT_WORKSPACE)
         left += len(out)
-        timed_out += int(np.sum(res.status == TIMED_OUT))
+        late = np.flatnonzero(res.status == TIMED_OUT)
+        timed_out += len(late)
+        by_wp[str(wid)] = len(rows)
+        stalled_by_wp[str(wid)] = len(late)
         examples += [[starts[rows[i]].tolist(), goals[i].tolist()] for i in out[:5]]
-    return {'trials': trials, 'left': left, 'timed_out': timed_out, 'examples': examples[:5]}
+        stalled += [[starts[rows[i]].tolist(), goals[i].tolist(), wid] for i in late[:5]]
+    return {'trials': trials, 'left': left, 'timed_out': timed_out, 'examples': examples[:5],
+            'trials_by_waypoint': by_wp, 'timed_out_by_waypoint': stalled_by_wp,
+            'timed_out_examples': stalled[:5]}
 
 
 def train_and_judge(entry, args, row):
@@ -217,7 +235,12 @@ def train_and_judge(entry, args, row):
                vstar_notes=notes)
     if policy_set.waypoint_ids:
         log(f'[{entry.name}] {args.trials} random trajectories ...')
-        row['trajectories'] = random_trajectories(entry, policy_set, args.trials, args.seed)
+        traj = random_trajectories(entry, policy_set, args.trials, args.seed)
+        row['trajectories'] = traj
+        per = ', '.join(f'{wid}: {n}/{traj["trials_by_waypoint"][wid]}'
+                        for wid, n in traj['timed_out_by_waypoint'].items())
+        log(f'[{entry.name}] {traj["left"]} left, {traj["timed_out"]} timed out '
+            f'(per goal waypoint {per})')
 
 
 def bench_map(name, args, cache):

@@ -40,3 +40,23 @@ def test_check_run_gives_a_row_per_map_and_records_failures(tmp_path, capsys):
     assert rows[0]['panels'] > 0 and rows[0]['holes'] == 1
     assert rows[0]['feasible'] is True
     assert rows[1]['feasible'] is False
+
+
+def test_timed_out_trajectories_are_counted_under_their_goal_waypoint(paper_policy_dir):
+    _, policy_set, _ = paper_policy_dir
+    entry = map_suite.load('paper')
+    ids = [str(w) for w in policy_set.waypoint_ids]
+    full = BENCH['random_trajectories'](entry, policy_set, 60, seed=3)
+    # 0.3 s of robot time is too short for most random starts on a 5 m map
+    short = BENCH['random_trajectories'](entry, policy_set, 60, seed=3, max_time=0.3)
+    for res in (full, short):
+        assert sorted(res['trials_by_waypoint']) == sorted(ids)
+        assert sum(res['trials_by_waypoint'].values()) == 60
+        assert sum(res['timed_out_by_waypoint'].values()) == res['timed_out']
+        assert all(res['timed_out_by_waypoint'][w] <= res['trials_by_waypoint'][w]
+                   for w in ids)
+        assert len(res['timed_out_examples']) == min(5, res['timed_out'])
+    assert short['timed_out'] > full['timed_out']
+    start, goal, wid = short['timed_out_examples'][0]
+    region = policy_set.workspace.waypoint(wid)
+    assert np.all(np.asarray(goal) >= region.lower) and np.all(np.asarray(goal) <= region.upper)
