@@ -312,3 +312,20 @@ def test_goal_column_must_be_fixed(paper_basis):
     W[0, 0] = 1.0
     with pytest.raises(ValueError, match='shape'):
         FatasPolicy(basis, features, W[:, :-1])
+
+
+def test_a_second_source_layer_sits_at_half_the_offset(paper_workspace, paper_config):
+    from dataclasses import replace
+
+    from ahpf_nav_ros.core.basis import build_basis
+
+    panels, one = build_basis(paper_workspace, paper_config)
+    panels2, two = build_basis(paper_workspace, replace(paper_config, source_layers=2))
+    k = len(panels)
+    assert len(panels2) == k and two.n_sources == 2 * k and one.n_sources == k
+    first = two.sources.midpoints[:k] - panels.midpoints
+    second = two.sources.midpoints[k:] - panels.midpoints
+    depth1 = -np.einsum('kd,kd->k', first, panels.normals)
+    depth2 = -np.einsum('kd,kd->k', second, panels.normals)
+    assert np.allclose(two.sources.midpoints[:k], one.sources.midpoints)
+    assert np.all(depth1 > 0) and np.allclose(depth2, depth1 / 2)

@@ -35,3 +35,35 @@ def test_the_basis_reaches_between_the_trained_margin_and_the_flux_bound(
         # the flux identity holds on the whole boundary; the points only sample it
         assert res['margin'] <= flux_bound(panels, goal) * 1.01
         assert res['dual'].sum() == pytest.approx(1.0) and np.all(res['dual'] >= -1e-12)
+
+
+def two_rooms():
+    """8 m x 4 m, a 0.15 m wall at x = 4 with a 1 m door at its top; goal room left."""
+    from ahpf_nav_ros.core.workspace import Workspace
+
+    return Workspace.from_dict({
+        'name': 'two-rooms', 'robot_radius': 0.2,
+        'boundary': [[0, 0], [8.15, 0], [8.15, 4], [0, 4]],
+        'obstacles': [[[4, 0], [4.15, 0], [4.15, 3], [4, 3]]],
+        'waypoints': [{'id': 1, 'center': [2.0, 2.0], 'size': [0.4, 0.4]}]})
+
+
+def test_a_second_source_layer_lifts_the_margin_a_thin_wall_capped():
+    from dataclasses import replace
+
+    from ahpf_nav_ros.core.basis import build_basis
+
+    ws = two_rooms()
+    goal = np.array([2.0, 2.0])
+    out = {}
+    for layers in (1, 2):
+        config = replace(ws.training_config, source_layers=layers)
+        panels, basis = build_basis(ws, config)
+        sample = BoundarySample.on(basis, *constraint_points(panels, config))
+        res = attainable_margin(sample, goal)
+        heaviest = sample.points[np.argmax(res['dual'])]
+        out[layers] = res['margin'] / flux_bound(panels, goal), heaviest
+    # one layer: capped by rows in the far room, at two thirds of the flux bound
+    assert out[1][0] < 0.75 and out[1][1][0] > 4.0
+    # two layers: most of the bound, capped next to the goal as on an open map
+    assert out[2][0] > out[1][0] + 0.15 and out[2][1][0] < 4.0

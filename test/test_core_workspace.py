@@ -287,6 +287,8 @@ def test_non_positive_cost_weights(tmp_path, key, value):
     ({'rbf_overlap': 0.0}, r'^training\.rbf_overlap: must lie in \(0, 1\)'),
     ({'damping': 0.0}, r'^training\.damping: must lie in'),
     ({'panel_end_trim': 1.0}, r'^training\.panel_end_trim: must lie in \[0, 1\)'),
+    ({'source_layers': 3}, r'^training\.source_layers: must be 1 or 2'),
+    ({'source_layers': True}, r'^training\.source_layers: must be an integer'),
     ({'ridge': -1e-6}, r'^training\.ridge: must be non-negative'),
     ({'rbf_grid': 0}, r'^training\.rbf_grid: must be at least 1'),
     ({'safety_points_per_panel': 1}, r'^training\.safety_points_per_panel: must be at least'),

@@ -439,11 +439,18 @@ SOURCE_CLEARANCE = 0.8
 THICKNESS_FRACTION = 0.25
 
 
+def concat_panels(first, second):
+    """``first``'s panels followed by ``second``'s (a :class:`Panels`)."""
+    return Panels(*(np.concatenate([getattr(first, f), getattr(second, f)])
+                    for f in ('starts', 'tangents', 'normals', 'lengths')))
+
+
 def build_basis(workspace, config, refine=()):
     """Boundary panels and the harmonic basis of a workspace.
 
     Sources sit ``panel_offset * panel_length`` behind their panels, or less where the
-    obstacle is thinner (:func:`adaptive_panels`).
+    obstacle is thinner (:func:`adaptive_panels`); with ``source_layers: 2`` a second
+    copy of every panel's source follows the first ``K`` at half that offset.
 
     Parameters
     ----------
@@ -461,6 +468,13 @@ def build_basis(workspace, config, refine=()):
     panels, offsets = adaptive_panels(workspace.free_space, workspace.rings(), config, refine)
     basis = HarmonicBasis.from_panels(panels, offsets, config.panel_end_trim * offsets,
                                       kind=config.basis_kind)
+    if config.source_layers == 2:
+        # a shallower copy: the two depths' difference is a dipole layer, which lets the
+        # two faces of a thin wall carry different flux (one layer cannot)
+        shallow = HarmonicBasis.from_panels(panels, offsets / 2,
+                                            config.panel_end_trim * offsets / 2,
+                                            kind=config.basis_kind)
+        basis = HarmonicBasis(basis.kind, concat_panels(basis.sources, shallow.sources))
     if config.circulation:
         basis = basis.with_vortices(hole_centres(workspace.free_space))
     return panels, basis

@@ -31,6 +31,11 @@ class TrainingConfig:
         offset. 0: sources meet at panel junctions; trimmed sources left the junctions
         uncontrolled and made the office map's rows infeasible at any margin (sources
         too near the free space at corners are pulled in by the adaptive offsets).
+    source_layers : int
+        Source copies behind each panel: 1, or 2 for a second copy at half the offset.
+        A single layer cannot make the field differ much between the two faces of a thin
+        wall; two layers at different depths can (their difference acts as a dipole
+        layer). See docs/defaults.md, "Where the basis, not the map, caps the margin".
     circulation : bool
         Add one point vortex per hole of the free space to the basis (centre: the hole's
         pole of inaccessibility), after the panel sources. Source panels carry no
@@ -152,6 +157,7 @@ class TrainingConfig:
     panel_length: float = 0.25
     panel_offset: float = 0.8
     panel_end_trim: float = 0.0
+    source_layers: int = 1
     circulation: bool = False
     circulation_holes: int = 3
     circulation_strength: float = 0.2
@@ -262,6 +268,8 @@ class TrainingConfig:
             raise WorkspaceError(f'{key}.panel_end_trim', 'must lie in [0, 1)')
         if self.ridge < 0:
             raise WorkspaceError(f'{key}.ridge', 'must be non-negative')
+        if self.source_layers not in (1, 2):
+            raise WorkspaceError(f'{key}.source_layers', 'must be 1 or 2')
         minimum = {'rbf_grid': 1, 'safety_points_per_panel': 2, 'dense_factor': 1,
                    'dense_goal_grid': 2,
                    'cutting_plane_rounds': 0, 'iterations': 0, 'rollout_max_steps': 1,
