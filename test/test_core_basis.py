@@ -329,3 +329,24 @@ def test_a_second_source_layer_sits_at_half_the_offset(paper_workspace, paper_co
     depth2 = -np.einsum('kd,kd->k', second, panels.normals)
     assert np.allclose(two.sources.midpoints[:k], one.sources.midpoints)
     assert np.all(depth1 > 0) and np.allclose(depth2, depth1 / 2)
+
+
+def test_wall_doublets_sit_on_the_sources_of_thin_obstacles_only(
+        paper_workspace, paper_config):
+    from dataclasses import replace
+
+    from ahpf_nav_ros.core.basis import (DOUBLET_REACH, build_basis, hole_centres,
+                                         obstacle_thickness)
+
+    panels, plain = build_basis(paper_workspace, paper_config)
+    config = replace(paper_config, wall_doublets=True, circulation=True)
+    panels2, basis = build_basis(paper_workspace, config)
+    assert len(panels2) == len(panels) and basis.n_sources == plain.n_sources
+    holes = hole_centres(paper_workspace.free_space)
+    np.testing.assert_allclose(basis.vortices[:len(holes)], holes)
+    doublets = basis.vortices[len(holes):]
+    thin = obstacle_thickness(paper_workspace.free_space, panels, DOUBLET_REACH) < DOUBLET_REACH
+    # the wall and the block are thin, the outer walls (nothing behind them) are not
+    assert 0 < thin.sum() < len(panels)
+    np.testing.assert_allclose(doublets, plain.sources.starts[thin])
+    assert not np.any(paper_workspace.contains(doublets))

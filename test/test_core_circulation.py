@@ -289,3 +289,22 @@ def test_circulation_settings_are_typed_and_checked():
         with pytest.raises(WorkspaceError, match=f'training.{next(iter(bad))}'):
             TrainingConfig.from_dict(bad)
     assert TrainingConfig.from_dict({'circulation_holes': 0}).circulation_holes == 0
+
+
+def test_the_search_tries_the_holes_vortices_not_the_wall_doublets(paper_workspace):
+    from ahpf_nav_ros.core.basis import build_basis
+    from ahpf_nav_ros.core.safety import initial_policy
+
+    config = replace(paper_workspace.training_config, circulation=True, wall_doublets=True)
+    panels, basis = build_basis(paper_workspace, config)
+    assert basis.n_vortices > 1                    # the block's vortex, then the doublets
+    wp = paper_workspace.waypoint(3)
+    initial, info = initial_policy(basis, panels, wp, config)
+    ctx = _Context(paper_workspace, initial, panels, wp, config, 0,
+                   dense=dense_sample(basis, panels, config),
+                   constraints=info['constraints'])
+    cost0, _, _ = ctx.evaluate(initial, record=False)
+    _, search = circulation_search(ctx, initial, cost0, log=lambda m: None)
+    # one hole, two weights per sign; the doublet vortices are never candidates
+    assert {t['hole'] for t in search['tried']} == {0}
+    assert len(search['tried']) == 2 * config.circulation_steps

@@ -48,7 +48,8 @@ def two_rooms():
         'waypoints': [{'id': 1, 'center': [2.0, 2.0], 'size': [0.4, 0.4]}]})
 
 
-def test_a_second_source_layer_lifts_the_margin_a_thin_wall_capped():
+@pytest.mark.parametrize('extra', [{'source_layers': 2}, {'wall_doublets': True}])
+def test_a_dipole_layer_lifts_the_margin_a_thin_wall_capped(extra):
     from dataclasses import replace
 
     from ahpf_nav_ros.core.basis import build_basis
@@ -56,14 +57,14 @@ def test_a_second_source_layer_lifts_the_margin_a_thin_wall_capped():
     ws = two_rooms()
     goal = np.array([2.0, 2.0])
     out = {}
-    for layers in (1, 2):
-        config = replace(ws.training_config, source_layers=layers)
+    for layers, settings in ((1, {}), (2, extra)):
+        config = replace(ws.training_config, **settings)
         panels, basis = build_basis(ws, config)
         sample = BoundarySample.on(basis, *constraint_points(panels, config))
         res = attainable_margin(sample, goal)
         heaviest = sample.points[np.argmax(res['dual'])]
         out[layers] = res['margin'] / flux_bound(panels, goal), heaviest
-    # one layer: capped by rows in the far room, at two thirds of the flux bound
+    # sources alone: capped by rows in the far room, at two thirds of the flux bound
     assert out[1][0] < 0.75 and out[1][1][0] > 4.0
-    # two layers: most of the bound, capped next to the goal as on an open map
+    # a second layer or doublets: most of the bound, capped next to the goal
     assert out[2][0] > out[1][0] + 0.15 and out[2][1][0] < 4.0

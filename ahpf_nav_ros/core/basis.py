@@ -450,7 +450,9 @@ def build_basis(workspace, config, refine=()):
 
     Sources sit ``panel_offset * panel_length`` behind their panels, or less where the
     obstacle is thinner (:func:`adaptive_panels`); with ``source_layers: 2`` a second
-    copy of every panel's source follows the first ``K`` at half that offset.
+    copy of every panel's source follows the first ``K`` at half that offset. Vortex
+    columns follow the sources: one per hole with ``circulation``, then the doublet
+    vortices of ``wall_doublets`` (:func:`doublet_centres`).
 
     Parameters
     ----------
@@ -475,9 +477,48 @@ def build_basis(workspace, config, refine=()):
                                             config.panel_end_trim * offsets / 2,
                                             kind=config.basis_kind)
         basis = HarmonicBasis(basis.kind, concat_panels(basis.sources, shallow.sources))
+    centres = [basis.vortices]
     if config.circulation:
-        basis = basis.with_vortices(hole_centres(workspace.free_space))
+        centres.append(hole_centres(workspace.free_space))
+    if config.wall_doublets:
+        centres.append(doublet_centres(workspace.free_space, panels, basis.sources))
+    if len(centres) > 1:
+        basis = basis.with_vortices(np.concatenate(centres))
     return panels, basis
+
+
+#: How far behind a panel the free space must begin again for its obstacle to count as
+#: thin (a wall between two rooms, a pillar, a rack), metres.
+DOUBLET_REACH = 2.0
+
+
+def doublet_centres(free_space, panels, sources):
+    """Point vortices that make doublet panels of the sources of thin obstacles.
+
+    A constant-strength doublet panel is a pair of opposite point vortices at its ends,
+    so vortices at the starts of consecutive source panels span the doublet panels
+    along them. A doublet layer lets the field differ between the two faces of a thin
+    wall, which sources alone (each feeding both faces) cannot: docs/defaults.md,
+    "Where the basis, not the map, caps the margin". The centres lie on the source
+    copies, outside the free space, so the columns are harmonic in it; inside a hole
+    their weights' sum is a circulation around it, as with ``circulation``.
+
+    Parameters
+    ----------
+    free_space : shapely.geometry.Polygon
+    panels : Panels
+        Boundary panels, shape (K,).
+    sources : Panels
+        Their source copies (:attr:`HarmonicBasis.sources`), shape (K,).
+
+    Returns
+    -------
+    ndarray, shape (D, 2)
+        Metres: the source starts of the panels whose obstacle is thinner than
+        :data:`DOUBLET_REACH`.
+    """
+    thin = obstacle_thickness(free_space, panels, DOUBLET_REACH) < DOUBLET_REACH
+    return np.ascontiguousarray(sources.starts[thin])
 
 
 def hole_centres(free_space):

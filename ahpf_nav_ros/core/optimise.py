@@ -399,7 +399,7 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
     log(f'iteration 0 (initial): mean cost {best_cost:.3f}')
     current = initial
     search = None
-    if basis_has_vortices(initial) and config.circulation_holes > 0:
+    if config.circulation and config.circulation_holes > 0 and basis_has_vortices(initial):
         found, search = circulation_search(ctx, initial, best_cost, log=log)
         if found is not None:
             best, best_cost, res, goals_per = found
@@ -563,7 +563,10 @@ def circulation_search(ctx, initial, initial_cost, log=print):
     t0 = time.perf_counter()
     basis = initial.basis
     k = basis.n_sources
-    order = np.argsort(np.linalg.norm(basis.vortices - ctx.waypoint.center, axis=1))
+    # the holes' vortices come first; doublet vortices (wall_doublets) are not searched
+    free = ctx.ws.free_space
+    holes = basis.vortices[:sum(len(part.interiors) for part in getattr(free, 'geoms', [free]))]
+    order = np.argsort(np.linalg.norm(holes - ctx.waypoint.center, axis=1))
     order = order[:ctx.cfg.circulation_holes]
     fixed = {}
     found = None
