@@ -350,3 +350,7 @@ def test_wall_doublets_sit_on_the_sources_of_thin_obstacles_only(
     assert 0 < thin.sum() < len(panels)
     np.testing.assert_allclose(doublets, plain.sources.starts[thin])
     assert not np.any(paper_workspace.contains(doublets))
+    # with a second source layer the doublets stay on the first layer's starts
+    _, both = build_basis(paper_workspace, replace(config, source_layers=2))
+    np.testing.assert_allclose(both.vortices, basis.vortices)
+    assert both.n_sources == 2 * plain.n_sources

@@ -470,6 +470,7 @@ def build_basis(workspace, config, refine=()):
     panels, offsets = adaptive_panels(workspace.free_space, workspace.rings(), config, refine)
     basis = HarmonicBasis.from_panels(panels, offsets, config.panel_end_trim * offsets,
                                       kind=config.basis_kind)
+    first = basis.sources
     if config.source_layers == 2:
         # a shallower copy: the two depths' difference is a dipole layer, which lets the
         # two faces of a thin wall carry different flux (one layer cannot)
@@ -481,7 +482,7 @@ def build_basis(workspace, config, refine=()):
     if config.circulation:
         centres.append(hole_centres(workspace.free_space))
     if config.wall_doublets:
-        centres.append(doublet_centres(workspace.free_space, panels, basis.sources))
+        centres.append(doublet_centres(workspace.free_space, panels, first))
     if len(centres) > 1:
         basis = basis.with_vortices(np.concatenate(centres))
     return panels, basis
