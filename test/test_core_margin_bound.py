@@ -57,14 +57,14 @@ def test_a_dipole_layer_lifts_the_margin_a_thin_wall_capped(extra):
     ws = two_rooms()
     goal = np.array([2.0, 2.0])
     out = {}
-    for layers, settings in ((1, {}), (2, extra)):
+    for case, settings in (('sources', {}), ('dipoles', extra)):
         config = replace(ws.training_config, **settings)
         panels, basis = build_basis(ws, config)
         sample = BoundarySample.on(basis, *constraint_points(panels, config))
         res = attainable_margin(sample, goal)
         heaviest = sample.points[np.argmax(res['dual'])]
-        out[layers] = res['margin'] / flux_bound(panels, goal), heaviest
+        out[case] = res['margin'] / flux_bound(panels, goal), heaviest
     # sources alone: capped by rows in the far room, at two thirds of the flux bound
-    assert out[1][0] < 0.75 and out[1][1][0] > 4.0
+    assert out['sources'][0] < 0.75 and out['sources'][1][0] > 4.0
     # a second layer or doublets: most of the bound, capped next to the goal
-    assert out[2][0] > out[1][0] + 0.15 and out[2][1][0] < 4.0
+    assert out['dipoles'][0] > out['sources'][0] + 0.15 and out['dipoles'][1][0] < 4.0

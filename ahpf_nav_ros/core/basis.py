@@ -478,12 +478,12 @@ def build_basis(workspace, config, refine=()):
                                             config.panel_end_trim * offsets / 2,
                                             kind=config.basis_kind)
         basis = HarmonicBasis(basis.kind, concat_panels(basis.sources, shallow.sources))
-    centres = [basis.vortices]
+    centres = []
     if config.circulation:
         centres.append(hole_centres(workspace.free_space))
     if config.wall_doublets:
         centres.append(doublet_centres(workspace.free_space, panels, first))
-    if len(centres) > 1:
+    if centres:
         basis = basis.with_vortices(np.concatenate(centres))
     return panels, basis
 
@@ -537,14 +537,27 @@ def hole_centres(free_space):
     from shapely.geometry import Polygon
     from shapely.ops import polylabel
 
-    parts = getattr(free_space, 'geoms', [free_space])
     out = []
-    for part in parts:
-        for ring in part.interiors:
-            hole = Polygon(ring)
-            tol = max(1e-4, 1e-3 * np.sqrt(hole.area))
-            c = polylabel(hole, tolerance=tol)
-            if not shapely.contains(hole, c):
-                c = hole.representative_point()
-            out.append([c.x, c.y])
+    for ring in hole_rings(free_space):
+        hole = Polygon(ring)
+        tol = max(1e-4, 1e-3 * np.sqrt(hole.area))
+        c = polylabel(hole, tolerance=tol)
+        if not shapely.contains(hole, c):
+            c = hole.representative_point()
+        out.append([c.x, c.y])
     return np.array(out, dtype=float).reshape(-1, 2)
+
+
+def hole_rings(free_space):
+    """The interior rings of a free space, in the order of :func:`hole_centres`.
+
+    Parameters
+    ----------
+    free_space : shapely.geometry.Polygon or MultiPolygon
+
+    Returns
+    -------
+    list of shapely.geometry.LinearRing
+    """
+    return [ring for part in getattr(free_space, 'geoms', [free_space])
+            for ring in part.interiors]

@@ -34,6 +34,7 @@ import time
 
 import numpy as np
 
+from ahpf_nav_ros.core.basis import hole_rings
 from ahpf_nav_ros.core.optimum import optimal_cost_field
 from ahpf_nav_ros.core.qp import InfeasibleError, solve_ldp_daqp
 from ahpf_nav_ros.core.rollout import rollout_policy
@@ -564,8 +565,7 @@ def circulation_search(ctx, initial, initial_cost, log=print):
     basis = initial.basis
     k = basis.n_sources
     # the holes' vortices come first; doublet vortices (wall_doublets) are not searched
-    free = ctx.ws.free_space
-    holes = basis.vortices[:sum(len(part.interiors) for part in getattr(free, 'geoms', [free]))]
+    holes = basis.vortices[:len(hole_rings(ctx.ws.free_space))]
     order = np.argsort(np.linalg.norm(holes - ctx.waypoint.center, axis=1))
     order = order[:ctx.cfg.circulation_holes]
     fixed = {}
