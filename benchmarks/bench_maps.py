@@ -45,7 +45,7 @@ from ahpf_nav_ros.evaluation.results import write_json
 
 COLUMNS = [('map', 10, 's'), ('kind', 7, 's'), ('size m', 9, 's'), ('r m', 4, '.2f'),
            ('bound m', 7, '.1f'), ('holes', 5, 'd'), ('panels', 6, 'd'),
-           ('feasible', 8, 's'), ('margin', 7, '+.3f'), ('s/wp', 6, '.1f'),
+           ('feasible', 8, 's'), ('margin', 7, '+.4f'), ('s/wp', 6, '.1f'),
            ('c/V* mean', 9, '.2f'), ('worst', 6, '.2f'), ('left', 9, 's'),
            ('gap m', 5, '.2f'), ('wall m', 6, '.2f')]
 
@@ -188,14 +188,19 @@ def random_trajectories(entry, policy_set, trials, seed, max_time=None):
             'timed_out_examples': stalled[:5]}
 
 
-def train_and_judge(entry, args, row):
-    """Train with the defaults into a temporary directory and fill in ``row``."""
-    ws = entry.workspace
-    config = ws.training_config
+def bench_config(workspace, args):
+    """The workspace's training settings with ``--method`` and ``--set`` applied."""
+    config = workspace.training_config
     if args.method:
         config = replace(config, method=args.method)
     if args.set:
         config = replace(config, **parse_settings(args.set))
+    return config
+
+
+def train_and_judge(entry, args, row, config):
+    """Train with ``config`` into a temporary directory and fill in ``row``."""
+    ws = entry.workspace
     with tempfile.TemporaryDirectory(prefix=f'bench_maps_{entry.name}_') as out:
         t0 = time.perf_counter()
         try:
@@ -252,12 +257,14 @@ def bench_map(name, args, cache):
         ws = entry.workspace
         xmin, ymin, xmax, ymax = ws.boundary.bounds
         length, holes = map_suite.boundary_stats(ws)
-        panels, basis = build_basis(ws, ws.training_config)
+        config = bench_config(ws, args)
+        panels, basis = build_basis(ws, config)
         clearance, close = source_clearance(ws, basis)
         gap, wall = narrowest_features(ws)
         row.update(kind=entry.kind, source=entry.source, size=[xmax - xmin, ymax - ymin],
                    robot_radius=ws.robot_radius, boundary_m=length, holes=holes,
-                   panels=len(panels), waypoints=len(ws.waypoints),
+                   panels=len(panels), basis_columns=len(basis),
+                   waypoints=len(ws.waypoints),
                    shortest_panel_m=float(panels.lengths.min()),
                    narrowest_gap_m=gap, thinnest_wall_m=wall,
                    source_clearance_m=clearance, sources_near_free_space=close)
@@ -269,17 +276,20 @@ def bench_map(name, args, cache):
         f'{len(panels)} panels, {len(ws.waypoints)} waypoints')
     if args.check:
         # the trainer's feasibility step (train_policies --check), every waypoint
-        check = pipeline.check_workspace(ws, log=lambda m: None)
+        check = pipeline.check_workspace(ws, config=config, jobs=args.jobs,
+                                         log=lambda m: None)
         failed = [c for c in check if not c['feasible']]
         row['feasible'] = not failed
         margins = [c['dense_worst_margin'] for c in check if c['feasible']]
         row['worst_margin'] = min(margins) if margins and not failed else math.nan
         row['s_per_waypoint'] = float(np.mean([c['time_s'] for c in check]))
-        for c in failed:
-            log(f'[{name}] {c["error"]}')
+        for c in check:
+            log(f'[{name}] waypoint {c["id"]}: ' + (
+                f'feasible, dense worst {c["dense_worst_margin"]:+.4f} m/s, '
+                f'{c["time_s"]:.1f} s' if c['feasible'] else c['error']))
     else:
         try:
-            train_and_judge(entry, args, row)
+            train_and_judge(entry, args, row, config)
         except Exception as exc:  # noqa: BLE001 - e.g. an unreadable policy directory
             text = f'{type(exc).__name__}: {exc}'.strip().splitlines()
             row.setdefault('feasible', False)

@@ -42,6 +42,18 @@ def test_check_run_gives_a_row_per_map_and_records_failures(tmp_path, capsys):
     assert rows[1]['feasible'] is False
 
 
+def test_check_run_applies_the_set_overrides(tmp_path, capsys):
+    # 0.9 m/s is above the flux bound of waypoint 2's region corners (0.76 m/s), so no
+    # basis gives it a safe field; the paper map passes with its own settings (above)
+    out = tmp_path / 'rows.json'
+    args = ['--check', '--maps', 'paper', '--json', str(out), '--set', 'safety_margin=0.9',
+            '--set', 'margin_backoff=0', '--set', 'refine_rounds=0']
+    assert BENCH['main'](args) == 0
+    row = json.loads(out.read_text())['rows'][0]
+    assert row['feasible'] is False
+    assert 'waypoint 2: no safe field' in capsys.readouterr().err
+
+
 def test_timed_out_trajectories_are_counted_under_their_goal_waypoint(paper_policy_dir):
     _, policy_set, _ = paper_policy_dir
     entry = map_suite.load('paper')
