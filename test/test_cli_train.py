@@ -1,8 +1,8 @@
 """``train_policies``: failed waypoints, ``--check`` and the progress output.
 
 The failing workspace is the paper map with an inward margin no field of the basis can
-give for the goals of waypoints 2 and 3 (0.6 m/s, no backoff, no refinement; 1 and 4
-stay feasible):
+give for the goals of waypoints 2 and 3 (0.6 m/s, no backoff, no refinement, a basis
+without wall doublets, which make 0.6 m/s feasible; 1 and 4 stay feasible):
 real QPs, real files, the real command.
 """
 
@@ -23,7 +23,7 @@ from ahpf_nav_ros.core.policy_set import MANIFEST, PolicySet
 def hard_yaml(tmp_path_factory, paper_workspace):
     data = paper_workspace.to_dict()
     data['training'] = {'safety_margin': 0.6, 'margin_backoff': 0, 'refine_rounds': 0,
-                        'method': 'initial'}
+                        'method': 'initial', 'wall_doublets': False}
     path = tmp_path_factory.mktemp('hard') / 'hard.yaml'
     path.write_text(yaml.safe_dump(data))
     return path
@@ -46,6 +46,8 @@ def test_failed_waypoints_exit_1_with_one_line_each(hard_run):
     for wid, line in zip((2, 3), lines):
         assert line.startswith(f'train_policies: waypoint {wid}: no safe field for goal')
         assert 'boundary points (' in line and 'What helps:' in line
+        # 0.6 m/s is below the flux bound there: the basis, without doublets, caps it
+        assert 'the basis caps the margin' in line and 'wall_doublets: true' in line
         assert 'Traceback' not in line
 
 

@@ -164,24 +164,28 @@ def test_initial_policy_converges_from_1000_random_starts(paper_workspace, paper
 def test_margin_backoff_halves_every_goal_to_the_largest_feasible_level(paper_workspace,
                                                                         paper_config,
                                                                         paper_basis):
-    """At 0.6 m/s waypoint 2's rows are infeasible (test_cli_train.py); with backoff
-    every goal ends at the same halved margin, the largest 0.6 / 2^k at which all goals
-    are feasible: at twice that margin some goal has no safe field (exact NNLS)."""
+    """At 0.9 m/s waypoint 2's rows are infeasible for any basis (the flux bound of its
+    region's corners is 0.76 m/s); with backoff every goal ends at the same halved
+    margin, the largest 0.9 / 2^k at which all goals are feasible: at twice that margin
+    some goal has no safe field (exact NNLS)."""
     from dataclasses import replace
 
+    from ahpf_nav_ros.core.margin_bound import flux_bound
     from ahpf_nav_ros.core.qp import InfeasibleError, solve_ldp
     from ahpf_nav_ros.core.safety import BoundarySample, initial_policy
 
     panels, basis = paper_basis
-    config = replace(paper_config, safety_margin=0.6, margin_backoff=4, refine_rounds=0)
+    top = 0.9
+    config = replace(paper_config, safety_margin=top, margin_backoff=4, refine_rounds=0)
     wp = paper_workspace.waypoint(2)
+    assert flux_bound(panels, wp.lower) < top
     lines = []
     policy, info = initial_policy(basis, panels, wp, config, log=lines.append)
     assert any('margins lowered' in line for line in lines)
     assert info['safety']['passed']
     base = info['constraints'].base
     assert np.allclose(base, base[0])
-    halvings = np.log2(0.6 / base[0])
+    halvings = np.log2(top / base[0])
     assert 1 <= halvings <= 4 and halvings == pytest.approx(round(halvings))
     points, normals = constraint_points(panels, config)
     sample = BoundarySample.on(basis, points, normals)
@@ -193,6 +197,27 @@ def test_margin_backoff_halves_every_goal_to_the_largest_feasible_level(paper_wo
         except InfeasibleError:
             infeasible += 1
     assert infeasible >= 1
+
+
+def test_a_margin_above_the_flux_bound_is_reported_as_the_maps_limit(paper_workspace,
+                                                                     paper_config,
+                                                                     paper_basis):
+    from dataclasses import replace
+
+    from ahpf_nav_ros.core.safety import UnsafeWaypointError, initial_policy
+
+    panels, basis = paper_basis
+    config = replace(paper_config, safety_margin=0.9, margin_backoff=0, refine_rounds=0)
+    with pytest.raises(UnsafeWaypointError) as caught:
+        initial_policy(basis, panels, paper_workspace.waypoint(2), config)
+    err = caught.value
+    assert err.kind == 'infeasible' and 0 < err.flux_bound < 0.9
+    assert 'nothing in the basis' in str(err) and f'{err.flux_bound:.4f}' in str(err)
+    assert err.to_dict()['flux_bound'] == err.flux_bound
+    # below the bound the basis is what caps it, and doublets are suggested when off
+    below = UnsafeWaypointError(2, err.goal, 0.5 * err.flux_bound, err.conflicts,
+                                flux_bound=err.flux_bound, doublets=False)
+    assert 'the basis caps the margin' in str(below) and 'wall_doublets: true' in str(below)
 
 
 def test_margins_raised_by_an_earlier_solve_fall_back_to_the_base_ones(

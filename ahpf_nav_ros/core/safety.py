@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ahpf_nav_ros.core.kernels import anchors_of, normal_derivative_kernel
+from ahpf_nav_ros.core.margin_bound import flux_bound
 from ahpf_nav_ros.core.policy import FatasPolicy, goal_features_for, region_grid
 from ahpf_nav_ros.core.qp import (GoalBlock, InfeasibleError, solve_ldp, solve_per_goal,
                                   solve_policy_qp)
@@ -360,9 +361,16 @@ class UnsafeWaypointError(RuntimeError):
         or ``'dense'`` (every round of cutting planes left the dense check failing).
     goals : ndarray, shape (G, 2)
         Every training goal found infeasible (``goal`` is the first), metres.
+    flux_bound : float or None
+        The largest uniform inward speed any harmonic field can give at ``goal``
+        (:func:`.margin_bound.flux_bound`), m/s: a margin above it is the map's limit,
+        one below it the basis'.
+    doublets : bool
+        Whether the basis had wall doublets (``training.wall_doublets``).
     """
 
-    def __init__(self, waypoint, goal, margin, conflicts, kind='infeasible', goals=None):
+    def __init__(self, waypoint, goal, margin, conflicts, kind='infeasible', goals=None,
+                 flux_bound=None, doublets=True):
         self.waypoint = int(waypoint)
         self.goal = np.asarray(goal, dtype=float)
         self.goals = (self.goal[None] if goals is None
@@ -370,6 +378,8 @@ class UnsafeWaypointError(RuntimeError):
         self.margin = float(margin)
         self.conflicts = list(conflicts)
         self.kind = kind
+        self.flux_bound = None if flux_bound is None else float(flux_bound)
+        self.doublets = bool(doublets)
         super().__init__(self.summary())
 
     def summary(self):
@@ -386,14 +396,27 @@ class UnsafeWaypointError(RuntimeError):
             what = (f'no safe field for goal {goal} even at an inward margin of '
                     f'{self.margin:.4f} m/s; the safety rows conflict at boundary points '
                     f'{where}')
-        return (f'waypoint {self.waypoint}: {what}. What helps: a smaller '
-                'training.panel_length or a larger corner_radius (rounder corners) near '
-                'those points, or moving the waypoint region away from them')
+        return f'waypoint {self.waypoint}: {what}. What helps: {self.advice()}'
+
+    def advice(self):
+        """What would help, from where the margin is capped (map or basis)."""
+        fb = self.flux_bound
+        if self.kind == 'infeasible' and fb is not None and self.margin >= fb:
+            return (f'nothing in the basis: no harmonic field gives more than {fb:.4f} m/s '
+                    'inward at this goal (the flux bound of the walls around it), so move '
+                    'the waypoint region away from the walls near it')
+        limit = f' (the map allows up to {fb:.4f} m/s here)' if fb is not None else ''
+        # finer panels lowered the attainable margin where thin walls cap it (gen-16,
+        # docs/defaults.md), so they are not suggested
+        steps = [] if self.doublets else ['training.wall_doublets: true']
+        steps += ['a larger corner_radius (rounder corners) near those points',
+                  'moving the waypoint region away from them']
+        return f'the basis caps the margin{limit}; ' + ', or '.join(steps)
 
     def to_dict(self):
         """JSON-serialisable form for the manifest."""
         return {'kind': self.kind, 'goal': self.goal.tolist(), 'goals': self.goals.tolist(),
-                'margin': self.margin,
+                'margin': self.margin, 'flux_bound': self.flux_bound,
                 'conflicts': [[float(x), float(y), float(w)] for x, y, w in self.conflicts]}
 
 
@@ -689,16 +712,20 @@ def initial_policy(basis, panels, waypoint, config, log=None, dense=None, speed_
     except InfeasibleError as exc:
         j = getattr(exc, 'goal', 0)
         failed = getattr(exc, 'goals', [j])
-        raise UnsafeWaypointError(waypoint.id, features.centers[j], constraints.base[j],
+        goal = features.centers[j]
+        raise UnsafeWaypointError(waypoint.id, goal, constraints.base[j],
                                   conflict_points(constraints.sample, exc.certificate),
-                                  goals=features.centers[failed]) from None
+                                  goals=features.centers[failed],
+                                  flux_bound=flux_bound(panels, goal),
+                                  doublets=config.wall_doublets) from None
     policy = template.with_weights(W)
     report = dense_check(policy, panels, waypoint, config, sample=dense)
     if not report.passed:
         goals = dense_check_goals(waypoint, config)
         margins = dense.margins(goals, policy.weights(goals))
         raise UnsafeWaypointError(waypoint.id, report.worst_goal, report.worst_margin,
-                                  worst_points(dense, margins), kind='dense')
+                                  worst_points(dense, margins), kind='dense',
+                                  doublets=config.wall_doublets)
     info = {'qp_rounds': rounds, 'time_s': time.perf_counter() - t0,
             'margins': constraints.margins.tolist(), 'safety': report.to_dict(),
             'constraints': constraints}
