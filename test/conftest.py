@@ -68,10 +68,16 @@ def paper_policy_dir(tmp_path_factory, paper_workspace, paper_config):
 
 @pytest.fixture(scope='session')
 def paper_circ_config(paper_config):
-    """The paper settings with circulation terms and the optimal speed law."""
+    """The paper settings with circulation terms and the optimal speed law.
+
+    Without wall doublets, so the only vortex is the block's: the circulation tests
+    count and weight that one column. Doublets beside circulation:
+    ``test_the_search_tries_the_holes_vortices_not_the_wall_doublets``.
+    """
     from dataclasses import replace
 
-    return replace(paper_config, circulation=True, speed_law='optimal')
+    return replace(paper_config, circulation=True, speed_law='optimal',
+                   wall_doublets=False)
 
 
 @pytest.fixture(scope='session')

@@ -24,14 +24,16 @@ from ahpf_nav_ros.core.safety import (BoundarySample, constraint_points, dense_c
 def test_one_vortex_inside_the_block(paper_workspace, paper_circ_basis, paper_basis):
     _, basis = paper_circ_basis
     assert basis.n_vortices == 1
-    assert len(basis) == basis.n_sources + 1 == len(paper_basis[1]) + 1
+    assert len(basis) == basis.n_sources + 1 == paper_basis[1].n_sources + 1
     cx, cy = basis.vortices[0]
     # the pole of inaccessibility of the 0.8 x 1.3 m block: its centre line x = 2.8
     assert 2.4 < cx < 3.2 and 1.6 < cy < 2.9
     assert cx == pytest.approx(2.8, abs=1e-3)
     assert not paper_workspace.contains(basis.vortices)[0]
-    # without circulation the basis is the plain one
-    assert paper_basis[1].n_vortices == 0
+    # without circulation the default basis' vortices are the wall doublets only: none
+    # at the block's centre
+    doublets = paper_basis[1].vortices
+    assert np.linalg.norm(doublets - [cx, cy], axis=1).min() > 0.1
     assert hole_centres(paper_workspace.free_space).shape == (1, 2)
 
 
@@ -145,8 +147,12 @@ def test_compiled_rollout_with_a_vortex_matches_the_fine_reference(paper_workspa
     np.testing.assert_allclose(fast.cost, ref.cost, rtol=2e-3)
 
 
-def test_policy_files_keep_the_vortices_and_old_files_load_without(paper_circ_initial,
-                                                                   paper_initial):
+def test_policy_files_keep_the_vortices_and_old_files_load_without(paper_workspace,
+                                                                   paper_config,
+                                                                   paper_circ_initial):
+    from ahpf_nav_ros.core.basis import build_basis
+    from ahpf_nav_ros.core.safety import initial_policy
+
     policy = paper_circ_initial[2][0]
     arrays = dict(np.load(io.BytesIO(policy_bytes(policy))))
     np.testing.assert_array_equal(arrays['vortex_centres'], policy.basis.vortices)
@@ -155,8 +161,10 @@ def test_policy_files_keep_the_vortices_and_old_files_load_without(paper_circ_in
     pts = np.array([[1.0, 1.5], [2.2, 2.5], [4.0, 3.0]])
     np.testing.assert_array_equal(again.velocity(pts, [1.0, 1.0]),
                                   policy.velocity(pts, [1.0, 1.0]))
-    # a file written before circulation (no 'vortex_centres'): H = 0, same field
-    old = paper_initial[2][0]
+    # a file written before circulation and doublets (no 'vortex_centres'): H = 0
+    plain = replace(paper_config, wall_doublets=False)
+    panels, basis = build_basis(paper_workspace, plain)
+    old, _ = initial_policy(basis, panels, paper_workspace.waypoint(2), plain)
     old_arrays = dict(np.load(io.BytesIO(policy_bytes(old))))
     assert 'vortex_centres' not in old_arrays
     loaded = FatasPolicy.from_arrays(old_arrays)

@@ -48,7 +48,8 @@ def two_rooms():
         'waypoints': [{'id': 1, 'center': [2.0, 2.0], 'size': [0.4, 0.4]}]})
 
 
-@pytest.mark.parametrize('extra', [{'source_layers': 2}, {'wall_doublets': True}])
+@pytest.mark.parametrize('extra', [{'source_layers': 2, 'wall_doublets': False},
+                                   {'wall_doublets': True}])
 def test_a_dipole_layer_lifts_the_margin_a_thin_wall_capped(extra):
     from dataclasses import replace
 
@@ -57,7 +58,7 @@ def test_a_dipole_layer_lifts_the_margin_a_thin_wall_capped(extra):
     ws = two_rooms()
     goal = np.array([2.0, 2.0])
     out = {}
-    for case, settings in (('sources', {}), ('dipoles', extra)):
+    for case, settings in (('sources', {'wall_doublets': False}), ('dipoles', extra)):
         config = replace(ws.training_config, **settings)
         panels, basis = build_basis(ws, config)
         sample = BoundarySample.on(basis, *constraint_points(panels, config))

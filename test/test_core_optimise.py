@@ -76,7 +76,11 @@ def test_pgd_step_runs_and_stays_safe(paper_workspace, paper_config, paper_basis
                                   log=lambda m: None, constraints=info['constraints'])
     assert [h['label'] for h in opt['history']] == ['initial', 'pgd']
     assert dense_check(policy, panels, wp, config).passed
-    assert opt['history'][1]['mean_cost'] <= 1.05 * opt['history'][0]['mean_cost']
+    # one ADADELTA step from a good initial policy may overshoot a little (measured
+    # 1.07 x with wall doublets, 0.74 x without), but not blow up; the best is kept
+    initial_cost = opt['history'][0]['mean_cost']
+    assert opt['history'][1]['mean_cost'] <= 1.15 * initial_cost
+    assert opt['best_mean_cost'] == min(h['mean_cost'] for h in opt['history'])
 
 
 def test_cyclic_projection_reaches_the_half_spaces():
@@ -111,7 +115,9 @@ def test_eikonal_warm_start_fits_the_optimal_field_safely(paper_workspace, paper
                                   log=lambda m: None, constraints=info['constraints'])
     labels = [h['label'] for h in opt['history']]
     assert labels == ['initial', 'eikonal fit']
-    assert opt['history'][1]['mean_cost'] < 0.8 * opt['history'][0]['mean_cost']
+    # measured 0.88 x the initial cost (0.57 x without wall doublets, whose initial
+    # policy costs 1.5 x more: both fits end near 6.1)
+    assert opt['history'][1]['mean_cost'] < 0.95 * opt['history'][0]['mean_cost']
     assert dense_check(policy, panels, wp, config).passed
 
 
@@ -143,12 +149,13 @@ def test_the_first_fit_starts_each_goal_from_its_neighbours_fit(paper_workspace,
 def test_a_fit_on_few_target_cells_is_solved_not_called_infeasible(tmp_path):
     # gen-06 waypoint 1: its first rollouts give targets on 436 grid cells for 504 basis
     # functions, B^T B is nearly singular, and DAQP called the fit's rows infeasible
-    # although the initial policy had just met them: the optimiser stopped at once
+    # although the initial policy had just met them: the optimiser stopped at once.
+    # That basis had no wall doublets; with them the targets cover 3,560 cells
     from ahpf_nav_ros.core import map_suite
     from ahpf_nav_ros.core.pipeline import _safe_initial
 
     ws = map_suite.load('gen-06', str(tmp_path)).workspace
-    config = ws.training_config
+    config = replace(ws.training_config, wall_doublets=False)
     panels, _, dense, initial, info, _ = _safe_initial(ws, 1, config, log=lambda m: None)
     ctx = _Context(ws, initial, panels, ws.waypoint(1), config, seed=0, dense=dense,
                    constraints=info['constraints'])

@@ -39,14 +39,15 @@ def test_interrupt_before_commit_keeps_the_old_directory(
 
 def _wide_regions():
     """The paper workspace with 1.2 m regions and a 2 x 2 goal grid: waypoint 2's
-    fields are safe at its four training goals but not half-way between them."""
+    fields are safe at its four training goals but not half-way between them (without
+    wall doublets; with them the blend holds)."""
     from ahpf_nav_ros.core.workspace import Workspace
 
     with open(PAPER_YAML, encoding='utf-8') as stream:
         data = yaml.safe_load(stream)
     for wp in data['waypoints']:
         wp['size'] = [1.2, 1.2]
-    data['training'] = {'rbf_grid': 2, 'refine_rounds': 1}
+    data['training'] = {'rbf_grid': 2, 'refine_rounds': 1, 'wall_doublets': False}
     return Workspace.from_dict(data, base_dir=os.path.dirname(PAPER_YAML))
 
 

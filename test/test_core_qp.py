@@ -184,8 +184,9 @@ def safety_blocks(paper_workspace, paper_config, paper_basis):
 def test_ldp_matches_osqp_on_a_real_safety_block(safety_blocks):
     blocks, _ = safety_blocks
     blk = blocks[1]
-    # safety_points_per_panel (4) rows per panel, one column per basis function
-    assert blk.A.shape[0] >= 4 * blk.A.shape[1] > 0
+    # safety_points_per_panel (4) rows per panel; a column per panel source and per wall
+    # doublet (at most one per panel): many more rows than unknowns
+    assert blk.A.shape[0] >= 2 * blk.A.shape[1] > 0
     x, active = solve_ldp(blk.A, blk.b)
     x_ref, res = osqp_single(blk.A, blk.b, eps=1e-6)
     assert res.status == 'solved'

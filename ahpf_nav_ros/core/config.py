@@ -40,9 +40,9 @@ class TrainingConfig:
         Add doublet panels along the sources of thin obstacles (walls between rooms,
         pillars, racks: free space again within 2 m behind the panel), as point vortices
         at the source panels' starts (:func:`.basis.doublet_centres`). Sources alone
-        feed both faces of a thin wall alike; on gen-16, whose rooms lie doors apart
-        behind thin walls, no margin was feasible without them (docs/defaults.md). Off
-        by default until the whole map suite is measured with them.
+        feed both faces of a thin wall alike; on gen-16 and gen-19, whose rooms lie
+        doors apart behind thin walls, no margin was feasible without them
+        (docs/defaults.md). False gives the paper's sources-only basis.
     circulation : bool
         Add one point vortex per hole of the free space to the basis (centre: the hole's
         pole of inaccessibility), after the panel sources. Source panels carry no
@@ -165,7 +165,7 @@ class TrainingConfig:
     panel_offset: float = 0.8
     panel_end_trim: float = 0.0
     source_layers: int = 1
-    wall_doublets: bool = False
+    wall_doublets: bool = True
     circulation: bool = False
     circulation_holes: int = 3
     circulation_strength: float = 0.2
