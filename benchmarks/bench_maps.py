@@ -277,7 +277,7 @@ def bench_map(name, args, cache):
     if args.check:
         # the trainer's feasibility step (train_policies --check), every waypoint
         check = pipeline.check_workspace(ws, config=config, jobs=args.jobs,
-                                         log=lambda m: None)
+                                         log=lambda m: log(f'  [{name}] {m}'))
         failed = [c for c in check if not c['feasible']]
         row['feasible'] = not failed
         margins = [c['dense_worst_margin'] for c in check if c['feasible']]
