@@ -403,8 +403,9 @@ class UnsafeWaypointError(RuntimeError):
         fb = self.flux_bound
         if self.kind == 'infeasible' and fb is not None and self.margin >= fb:
             return (f'nothing in the basis: no harmonic field gives more than {fb:.4f} m/s '
-                    'inward at this goal (the flux bound of the walls around it), so move '
-                    'the waypoint region away from the walls near it')
+                    'inward at this goal (the flux bound of the walls around it), so a '
+                    'training.safety_margin below that (or training.margin_backoff > 0), '
+                    'or moving the waypoint region away from the walls near it')
         limit = f' (the map allows up to {fb:.4f} m/s here)' if fb is not None else ''
         # finer panels lowered the attainable margin where thin walls cap it (gen-16,
         # docs/defaults.md), so they are not suggested
