@@ -284,9 +284,10 @@ def bench_map(name, args, cache):
         row['worst_margin'] = min(margins) if margins and not failed else math.nan
         row['s_per_waypoint'] = float(np.mean([c['time_s'] for c in check]))
         for c in check:
-            log(f'[{name}] waypoint {c["id"]}: ' + (
-                f'feasible, dense worst {c["dense_worst_margin"]:+.4f} m/s, '
-                f'{c["time_s"]:.1f} s' if c['feasible'] else c['error']))
+            # a failure's error already starts with 'waypoint N:'
+            log(f'[{name}] ' + (f'waypoint {c["id"]}: feasible, dense worst '
+                                f'{c["dense_worst_margin"]:+.4f} m/s, {c["time_s"]:.1f} s'
+                                if c['feasible'] else c['error']))
     else:
         try:
             train_and_judge(entry, args, row, config)
