@@ -338,7 +338,7 @@ def test_wall_doublets_sit_on_the_sources_of_thin_obstacles_only(
     from ahpf_nav_ros.core.basis import (DOUBLET_REACH, build_basis, hole_centres,
                                          obstacle_thickness)
 
-    panels, plain = build_basis(paper_workspace, paper_config)
+    panels, plain = build_basis(paper_workspace, replace(paper_config, wall_doublets=False))
     config = replace(paper_config, wall_doublets=True, circulation=True)
     panels2, basis = build_basis(paper_workspace, config)
     assert len(panels2) == len(panels) and basis.n_sources == plain.n_sources
