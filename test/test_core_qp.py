@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from ahpf_nav_ros.core.policy import RbfGoalFeatures
-from ahpf_nav_ros.core.qp import (GoalBlock, InfeasibleError, solve_ldp, solve_ldp_daqp,
-                                  solve_lsi, solve_per_goal, solve_policy_qp)
+from ahpf_nav_ros.core.qp import (GoalBlock, InfeasibleError, SolverStalledError, _fit_exact,
+                                  solve_ldp, solve_ldp_daqp, solve_lsi, solve_per_goal,
+                                  solve_policy_qp)
 from ahpf_nav_ros.core.safety import (constraint_points, dense_check, initial_policy,
                                       normalised_rows)
 
@@ -125,6 +126,35 @@ def test_daqp_is_exact_on_random_problems(seed):
     np.testing.assert_allclose(x, x_ref, rtol=0, atol=1e-9 * max(1, np.linalg.norm(x_ref)))
 
 
+def test_a_stalled_daqp_raises_or_falls_back_to_nnls():
+    # one iteration is too few for 40 rows in 10 dimensions: DAQP stops at its limit
+    rng = np.random.default_rng(17)
+    G, h = feasible_problem(rng, 10, 40)
+    x_ref, _ = solve_ldp(G, h)
+    with pytest.raises(SolverStalledError) as info:
+        solve_ldp_daqp(G, h, iter_limit=1, fallback=False)
+    assert info.value.iterations >= 1
+    x, _, _ = solve_ldp_daqp(G, h, iter_limit=1)
+    np.testing.assert_allclose(x, x_ref, rtol=0, atol=1e-10 * max(1, np.linalg.norm(x_ref)))
+
+
+def test_a_fit_on_collinear_columns_meets_its_rows_and_matches_nnls():
+    # columns that are nearly copies of each other on the grid (as wall doublets beside
+    # their sources are) make B^T B numerically singular; the relative ridge keeps the
+    # fit well posed, and DAQP agrees with the exact NNLS reduction on the same ridge
+    rng = np.random.default_rng(23)
+    base = rng.normal(size=(60, 8))
+    B = np.hstack([base, base + 1e-9 * rng.normal(size=base.shape)])
+    c = rng.normal(size=60)
+    G, h = feasible_problem(rng, 16, 50)
+    blk = GoalBlock(np.ones(1), G, h, B, c, 1.0)
+    y, duals, iterations = _fit_exact(blk, 0.0, 'daqp', None, False)
+    y_ref, _, _ = _fit_exact(blk, 0.0, 'nnls', None, True)
+    assert np.min(G @ y - h) > -1e-9
+    assert iterations > 0 and duals.shape == (50,)
+    np.testing.assert_allclose(y, y_ref, rtol=0, atol=1e-7 * max(1, np.linalg.norm(y_ref)))
+
+
 @pytest.mark.parametrize('min_norm', [True, False])
 def test_per_goal_nnls_matches_osqp_on_random_blocks(min_norm):
     rng = np.random.default_rng(11)
@@ -137,7 +167,9 @@ def test_per_goal_nnls_matches_osqp_on_random_blocks(min_norm):
         if not min_norm:
             blk.B, blk.c, blk.weight = rng.normal(size=(20, n_k)), rng.normal(size=20), 2.0
         blocks.append(blk)
-    ridge = 1e-4
+    # above the fits' least relative ridge (FIT_RELATIVE_RIDGE ||B||_F^2 = 2.4e-4 here),
+    # so every solver below solves the same problem
+    ridge = 1e-3
     exact = solve_per_goal(blocks, S, ridge=ridge, min_norm=min_norm, solver='nnls')
     ref = solve_per_goal(blocks, S, ridge=ridge, min_norm=min_norm, solver='osqp', eps=1e-7)
     assert exact.status == 'solved'

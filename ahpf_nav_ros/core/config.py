@@ -104,7 +104,7 @@ class TrainingConfig:
         How often the initial QP is re-solved with the dense check's violations added.
     ridge : float
         Ridge weight on ``W`` in the constrained fits (the basis is nearly collinear);
-        per goal at least ``1e-8 ||B||_F^2`` (:data:`.qp.FIT_RELATIVE_RIDGE`), so fits
+        per goal at least ``1e-6 ||B||_F^2`` (:data:`.qp.FIT_RELATIVE_RIDGE`), so fits
         on few target cells stay well conditioned (:func:`.qp._fit_exact`).
     rollout_max_time : float
         Simulated time after which a rollout counts as timed out, s.

@@ -41,7 +41,26 @@ DAQP_SETTINGS = {'primal_tol': 1e-10, 'dual_tol': 1e-14, 'eps_prox': 0.0,
 DAQP_OPTIMAL = 1
 DAQP_INFEASIBLE = -1
 #: Least ridge of a per-goal fit, relative to ``||B||_F^2`` (see :func:`_fit_exact`).
-FIT_RELATIVE_RIDGE = 1e-8
+FIT_RELATIVE_RIDGE = 1e-6
+#: The ridge a fit is retried with when DAQP stalls is raised tenfold up to this.
+FIT_MAX_RELATIVE_RIDGE = 1e-4
+
+
+class SolverStalledError(RuntimeError):
+    """DAQP neither solved a least-distance programme nor proved it infeasible.
+
+    It cycled or ran out of iterations, which on these QPs means nearly dependent rows
+    (:func:`solve_ldp_daqp` with ``fallback=False``).
+
+    Attributes
+    ----------
+    iterations : int
+        The iterations spent.
+    """
+
+    def __init__(self, message, iterations=0):
+        super().__init__(message)
+        self.iterations = iterations
 
 
 class InfeasibleError(RuntimeError):
@@ -139,7 +158,7 @@ def solve_ldp(G, h):
     return -r[:-1] / r[-1], int(np.count_nonzero(u))
 
 
-def solve_ldp_daqp(G, h, dual_start=None, confirm=True):
+def solve_ldp_daqp(G, h, dual_start=None, confirm=True, fallback=True, iter_limit=None):
     """``min ||x||^2  s.t.  G x >= h`` with DAQP, optionally warm-started.
 
     Parameters
@@ -152,6 +171,11 @@ def solve_ldp_daqp(G, h, dual_start=None, confirm=True):
     confirm : bool
         When DAQP finds the rows infeasible, have NNLS confirm it and give the
         certificate (costly on large maps); otherwise raise at once, without one.
+    fallback : bool
+        When DAQP cycles or runs out of iterations, solve with NNLS (exact, but minutes
+        on a 1,000-column map); otherwise raise :class:`SolverStalledError`.
+    iter_limit : int, optional
+        DAQP's iteration limit (default that of :data:`DAQP_SETTINGS`).
 
     Returns
     -------
@@ -164,11 +188,15 @@ def solve_ldp_daqp(G, h, dual_start=None, confirm=True):
     ------
     InfeasibleError
         With the NNLS certificate, if the rows have no common solution.
+    SolverStalledError
+        With ``fallback=False``, if DAQP neither solved nor refuted the rows.
     """
     n = G.shape[1]
     G = np.ascontiguousarray(G, dtype=float)
     h = np.ascontiguousarray(h, dtype=float)
     kwargs = dict(DAQP_SETTINGS)
+    if iter_limit is not None:
+        kwargs['iter_limit'] = int(iter_limit)
     if dual_start is not None:
         start = np.zeros(len(h))
         k = min(len(h), len(dual_start))
@@ -189,13 +217,17 @@ def solve_ldp_daqp(G, h, dual_start=None, confirm=True):
         del kwargs['dual_start']
     if flag == DAQP_INFEASIBLE and not confirm:
         raise InfeasibleError('the safety constraints are infeasible')
+    if flag != DAQP_INFEASIBLE and not fallback:
+        raise SolverStalledError(f'DAQP stopped with flag {flag} after {iterations} '
+                                 'iterations', iterations)
     # Cycling, out of iterations, or infeasible: the exact method decides, and gives the
     # certificate when there is no solution.
     x, _ = solve_ldp(G, h)
     return x, np.zeros(len(h)), iterations
 
 
-def solve_lsi(B, c, ridge, G, h, solver='nnls', dual_start=None, confirm=True, info=None):
+def solve_lsi(B, c, ridge, G, h, solver='nnls', dual_start=None, confirm=True, info=None,
+              fallback=True):
     """Constrained least squares ``min ||B x - c||^2 + ridge ||x||^2  s.t.  G x >= h``.
 
     Reduced to a least-distance programme (Lawson and Hanson): with
@@ -218,6 +250,8 @@ def solve_lsi(B, c, ridge, G, h, solver='nnls', dual_start=None, confirm=True, i
         See :func:`solve_ldp_daqp`.
     info : dict, optional
         ``'daqp'``: receives ``iterations``, DAQP's active-set iterations.
+    fallback : bool
+        ``'daqp'``: see :func:`solve_ldp_daqp`.
 
     Returns
     -------
@@ -235,7 +269,8 @@ def solve_lsi(B, c, ridge, G, h, solver='nnls', dual_start=None, confirm=True, i
     G_z /= scale[:, None]
     h = h / scale
     if solver == 'daqp':
-        z, duals, iterations = solve_ldp_daqp(G_z, h - G_z @ d, dual_start, confirm)
+        z, duals, iterations = solve_ldp_daqp(G_z, h - G_z @ d, dual_start, confirm,
+                                              fallback=fallback)
         if info is not None:
             info['iterations'] = iterations
         return linalg.solve_triangular(R, z + d), duals
@@ -248,21 +283,36 @@ def _fit_exact(blk, ridge, solver, dual_start, confirm):
 
     The fit is solved on the rows transformed by ``R^{-1}`` (``R^T R = B^T B + ridge
     I``), so the ridge is at least :data:`FIT_RELATIVE_RIDGE` ``||B||_F^2``: ``B`` grows
-    with the map (its entries carry ``r^2``), and where few grid cells have a target
+    with the map (its entries carry ``r^2``), and where few grid cells have a target, or
+    basis columns are nearly collinear on the grid (wall doublets beside their sources),
     ``B^T B`` is nearly singular (cond 2e9 on gen-06 waypoint 1, 436 cells for 504
-    columns). There, with the absolute ridge alone, DAQP took 1,000-7,500 iterations per
-    goal (134 s for nine goals), called rows infeasible that the minimum-norm QP had just
-    met, and returned a field 20 m/s short of them; with the relative ridge every goal
-    met its rows to 1e-8 m/s in 15 s.
+    columns; numerically singular on gen-07 waypoint 1, 6,500 cells for 1,676 columns).
+    There, with the absolute ridge alone, DAQP took 1,000-7,500 iterations per goal (134 s
+    for nine goals), called rows infeasible that the minimum-norm QP had just met, and
+    returned a field 20 m/s short of them. At ``1e-8`` it cycled on gen-07 (the NNLS
+    fallback then took tens of minutes per goal) or needed 6,400 iterations (104 s); at
+    ``1e-6`` it solved every goal in about 2,200 (13-17 s), the fit's residual 0.7 %
+    above. If DAQP still stalls, the ridge is raised tenfold (up to
+    :data:`FIT_MAX_RELATIVE_RIDGE`) before NNLS decides.
     """
     w = np.sqrt(blk.weight)
     B = w * blk.B
-    ridge = max(ridge, 1e-12, FIT_RELATIVE_RIDGE * float(np.einsum('ij,ij->', B, B)))
+    scale = float(np.einsum('ij,ij->', B, B))
+    ridge = max(ridge, 1e-12, FIT_RELATIVE_RIDGE * scale)
     info = {'iterations': 0}
-    y, extra = solve_lsi(B, w * blk.c, ridge, blk.A, blk.b, solver=solver,
-                         dual_start=dual_start, confirm=confirm, info=info)
+    stalled = 0
+    while True:
+        last = solver != 'daqp' or ridge >= FIT_MAX_RELATIVE_RIDGE * scale
+        try:
+            y, extra = solve_lsi(B, w * blk.c, ridge, blk.A, blk.b, solver=solver,
+                                 dual_start=dual_start, confirm=confirm, info=info,
+                                 fallback=last)
+            break
+        except SolverStalledError as exc:
+            stalled += exc.iterations
+            ridge *= 10.0
     if solver == 'daqp':
-        return y, extra, info['iterations']
+        return y, extra, stalled + info['iterations']
     return y, None, extra
 
 
