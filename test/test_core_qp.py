@@ -138,6 +138,41 @@ def test_a_stalled_daqp_raises_or_falls_back_to_nnls():
     np.testing.assert_allclose(x, x_ref, rtol=0, atol=1e-10 * max(1, np.linalg.norm(x_ref)))
 
 
+def stalling_problem(seed):
+    """A feasible least-distance programme whose unit rows lie close to a few directions
+    (as the normal derivatives along one wall do); DAQP cycles or ends inexact on it."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(4, 30))
+    m = int(rng.integers(n, 8 * n))
+    k = int(rng.integers(2, n))
+    base = rng.normal(size=(k, n))
+    G = rng.normal(size=(m, k)) @ base + 10 ** rng.uniform(-9, -3) * rng.normal(size=(m, n))
+    G /= np.linalg.norm(G, axis=1)[:, None]
+    x0 = rng.normal(size=n) * 10 ** rng.uniform(0, 4)
+    return G, G @ x0 - 10 ** rng.uniform(-12, -2) * rng.uniform(0, 1, m)
+
+
+@pytest.mark.parametrize('seed', [0, 5])
+def test_a_goal_daqp_stalls_on_counts_as_infeasible_only_when_asked(seed):
+    G, h = stalling_problem(seed)
+    with pytest.raises(SolverStalledError):
+        solve_ldp_daqp(G, h, fallback=False)
+    rng = np.random.default_rng(seed)
+    A, b = feasible_problem(rng, G.shape[1], 30)
+    S = np.array([[1.0, 0.0], [1.0, 1.0]])
+    # the stalling goal first, so that DAQP meets it from a cold start
+    blocks = [GoalBlock(S[0], G, h), GoalBlock(S[1], A, b)]
+    with pytest.raises(InfeasibleError) as info:
+        solve_per_goal(blocks, S, solver='daqp', confirm=False, stalled_is_infeasible=True)
+    assert info.value.stalled and info.value.goals == [0]
+    # otherwise NNLS decides: the rows are feasible, and each goal gets its exact field
+    result = solve_per_goal(blocks, S, solver='daqp', confirm=False)
+    Y = S @ result.W_free
+    for y, (G_j, h_j) in zip(Y, ((G, h), (A, b))):
+        y_ref, _ = solve_ldp(G_j, h_j)
+        np.testing.assert_allclose(y, y_ref, rtol=0, atol=1e-7 * max(1, np.linalg.norm(y_ref)))
+
+
 def test_a_fit_on_collinear_columns_meets_its_rows_and_matches_nnls():
     # columns that are nearly copies of each other on the grid (as wall doublets beside
     # their sources are) make B^T B numerically singular; the relative ridge keeps the

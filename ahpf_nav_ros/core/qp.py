@@ -316,13 +316,19 @@ def _fit_exact(blk, ridge, solver, dual_start, confirm):
     return y, None, extra
 
 
-def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, confirm=True):
-    """One goal's QP exactly; returns ``(QpResult, duals or None)``."""
+def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, confirm=True,
+                       fallback=True):
+    """One goal's QP exactly; returns ``(QpResult, duals or None)``.
+
+    ``fallback``: see :func:`solve_ldp_daqp` (minimum-norm QPs; a stalled fit is retried
+    with a larger ridge instead, :func:`_fit_exact`).
+    """
     t0 = time.perf_counter()
     duals = None
     if min_norm or blk.B is None:
         if solver == 'daqp':
-            y, duals, iterations = solve_ldp_daqp(blk.A, blk.b, dual_start, confirm)
+            y, duals, iterations = solve_ldp_daqp(blk.A, blk.b, dual_start, confirm,
+                                                  fallback=fallback)
         else:
             y, iterations = solve_ldp(blk.A, blk.b)
     else:
@@ -335,7 +341,7 @@ def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, con
 
 def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
                    solver='daqp', duals=None, confirm=True, memo=None, keys=None,
-                   stop_at_first=False, **kwargs):
+                   stop_at_first=False, stalled_is_infeasible=False, **kwargs):
     """Solve the policy QP goal by goal, then ``W = pinv(S) Y``.
 
     With no more goals than features (``M <= F``) and ``S`` of full row rank, every
@@ -371,6 +377,11 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
         Raise at the first infeasible goal instead of trying every goal (a caller that
         will lower every margin anyway needs no more; each infeasible verdict costs
         about a full solve).
+    stalled_is_infeasible : bool
+        ``'daqp'``, minimum norm: a goal on which DAQP stalls (cycles, runs out of
+        iterations, or ends inexact) counts as infeasible (``stalled`` set on the
+        error) instead of going to NNLS. For a caller that lowers the margin then: such
+        a goal is at the edge of feasibility, where the minimum-norm field is huge.
     **kwargs
         Passed to :func:`solve_policy_qp`.
 
@@ -405,7 +416,13 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
             if start is None and new_duals:
                 start = new_duals[-1]
             try:
-                res, dual = _solve_block_exact(blk, ridge, min_norm, solver, start, confirm)
+                try:
+                    res, dual = _solve_block_exact(blk, ridge, min_norm, solver, start,
+                                                   confirm, fallback=not stalled_is_infeasible)
+                except SolverStalledError as stalled:
+                    exc = InfeasibleError(f'goal {j}: {stalled}')
+                    exc.stalled = True
+                    raise exc from None
             except InfeasibleError as exc:
                 failed.append(j)
                 first_error = first_error or exc

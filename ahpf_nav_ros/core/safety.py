@@ -444,7 +444,8 @@ def conflict_points(sample, certificate, count=8):
 
 
 def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=None,
-               solver='daqp', margins=None, confirm=True, stop_at_first=False):
+               solver='daqp', margins=None, confirm=True, stop_at_first=False,
+               stalled_is_infeasible=False):
     """Solve a policy QP whose fields are safe at every (goal, constraint point) pair.
 
     Per goal when there are no more goals than goal features (the usual case: the
@@ -471,6 +472,9 @@ def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=Non
         Have an infeasibility confirmed and certified by NNLS (see :mod:`.qp`).
     stop_at_first : bool
         Per-goal split: raise at the first infeasible goal (see :func:`.solve_per_goal`).
+    stalled_is_infeasible : bool
+        Per-goal split: a goal DAQP stalls on counts as infeasible (see
+        :func:`.solve_per_goal`).
 
     Returns
     -------
@@ -495,7 +499,8 @@ def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=Non
                               warm_start=warm_start, solver=solver,
                               duals=constraints.duals, confirm=confirm,
                               memo=constraints.memo, keys=keys,
-                              stop_at_first=stop_at_first, **kwargs)
+                              stop_at_first=stop_at_first,
+                              stalled_is_infeasible=stalled_is_infeasible, **kwargs)
     return solve_policy_qp(blocks, ridge=ridge, min_norm=fit is None, warm_start=warm_start)
 
 
@@ -513,7 +518,8 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
     base margins are restored.
 
     With ``backoff > 0`` (the initial policy), when some goal's rows are infeasible in
-    the first round, every goal's base margin is halved, up to ``backoff`` times: the
+    the first round (or DAQP stalls on them: a margin at the edge of what the basis
+    admits), every goal's base margin is halved, up to ``backoff`` times: the
     margin a map admits depends on how closely the basis can follow the flow around its
     obstacles (on the suite's maps linear programmes put it anywhere from 0.008 to over
     0.1 m/s), and only ``n . u > 0`` is required for safety. The goals of a region share
@@ -572,13 +578,21 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
             # DAQP's verdict is trusted while margins back off; only a final one is
             # confirmed (and certified) by NNLS, far slower on large maps, below
             lowering = W is None and halvings < backoff
+            raised = not np.allclose(constraints.margins, constraints.base)
+            # After the first round one infeasible goal decides (margins are reset, or
+            # the last field is kept), so the other goals' verdicts (each about a full
+            # solve) are not needed. A goal DAQP stalls on is at the edge of
+            # feasibility, where the minimum-norm field is huge (gen-11 waypoint 1:
+            # -39,793 m/s between the constraint points, after 335 s of DAQP and NNLS):
+            # while margins back off, or when they were raised, that counts as
+            # infeasible; only at the base margins does NNLS decide.
             result = solve_safe(features, goals, constraints, fit=fit, ridge=config.ridge,
                                 warm_start=W if W is not None else warm_start,
                                 solver=config.qp_solver, confirm=False,
-                                stop_at_first=lowering)
+                                stop_at_first=lowering or W is not None,
+                                stalled_is_infeasible=lowering or raised)
         except InfeasibleError as exc:
             j = getattr(exc, 'goal', None)
-            raised = not np.allclose(constraints.margins, constraints.base)
             if raised:
                 # raised margins went too far (in this call's rounds, or in an earlier
                 # fit's: the optimiser's constraints keep them): back to the base ones
@@ -592,7 +606,9 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
                 if getattr(exc, 'duals', None) is not None:
                     constraints.duals = exc.duals
                 if log:
-                    log(f'  infeasible for ({goals[j][0]:.2f}, {goals[j][1]:.2f}) at '
+                    verdict = 'no clean solution (DAQP stalled)' \
+                        if getattr(exc, 'stalled', False) else 'infeasible'
+                    log(f'  {verdict} for ({goals[j][0]:.2f}, {goals[j][1]:.2f}) at '
                         f'{2 * constraints.base[j]:.4f} m/s: margins lowered to '
                         f'{constraints.base[j]:.4f} m/s')
                 continue
