@@ -312,13 +312,18 @@ class _Context:
         return mean, res, all_g
 
     def fit_terms(self, targets, weights_valid):
-        """Per training goal, the fit term ``(B, c, weight)`` on the valid grid cells."""
+        """Per training goal, the fit term ``(B, c, weight, cache)`` on the valid grid cells.
+
+        ``B`` is built for the valid cells only (often a third of the grid); ``cache``
+        keeps its Gram matrix across the fit's solves (:class:`.qp.GoalBlock`).
+        """
         fit = []
         for j in range(len(self.goals)):
-            valid = np.repeat(weights_valid[j], 2)
-            B = self.design(j)[valid]
-            c = (targets[j] - self.base[j]).ravel()[valid]
-            fit.append((B, c, 1.0 / max(valid.sum(), 1)))
+            cells = np.flatnonzero(weights_valid[j])
+            B = design_matrix(self.basis, self.grid[cells], self.goals[j],
+                              self.grid_grad[cells])
+            c = (targets[j] - self.base[j])[cells].ravel()
+            fit.append((B, c, 1.0 / max(2 * len(cells), 1), {}))
         return fit
 
     def fit(self, targets, weights_valid, warm):

@@ -95,6 +95,9 @@ class GoalBlock:
         Fit target minus the goal term ``u0``, m/s.
     weight : float
         Weight of this goal's fit term.
+    cache : dict, optional
+        Kept across solves of the same fit term (cutting rounds, margin resets, a
+        larger ridge): its Gram matrix and Cholesky factors (:func:`_fit_exact`).
     """
 
     features: np.ndarray
@@ -103,6 +106,7 @@ class GoalBlock:
     B: np.ndarray = None
     c: np.ndarray = None
     weight: float = 1.0
+    cache: dict = None
 
 
 @dataclass
@@ -259,9 +263,39 @@ def solve_lsi(B, c, ridge, G, h, solver='nnls', dual_start=None, confirm=True, i
     active : int or ndarray
         Active rows (``'nnls'``) or the multipliers (``'daqp'``, shape (R,)).
     """
-    H = B.T @ B + ridge * np.eye(B.shape[1])
-    R = linalg.cholesky(H, lower=False)
-    d = linalg.solve_triangular(R, B.T @ c, trans='T')
+    return solve_lsi_gram(B.T @ B, B.T @ c, ridge, G, h, solver=solver,
+                          dual_start=dual_start, confirm=confirm, info=info,
+                          fallback=fallback)
+
+
+def solve_lsi_gram(gram, rhs, ridge, G, h, solver='nnls', dual_start=None, confirm=True,
+                   info=None, fallback=True, factors=None):
+    """:func:`solve_lsi` given ``B^T B`` and ``B^T c`` instead of ``B`` and ``c``.
+
+    Parameters
+    ----------
+    gram : ndarray, shape (n, n)
+        ``B^T B``.
+    rhs : ndarray, shape (n,)
+        ``B^T c``.
+    factors : dict, optional
+        ``ridge -> (R, d)``, filled and reused: the Cholesky factor and the shifted
+        target of earlier solves with the same Gram matrix.
+    ridge, G, h, solver, dual_start, confirm, info, fallback
+        As in :func:`solve_lsi`.
+
+    Returns
+    -------
+    x : ndarray, shape (n,)
+    active : int or ndarray
+    """
+    if factors is not None and ridge in factors:
+        R, d = factors[ridge]
+    else:
+        R = linalg.cholesky(gram + ridge * np.eye(len(gram)), lower=False)
+        d = linalg.solve_triangular(R, rhs, trans='T')
+        if factors is not None:
+            factors[ridge] = (R, d)
     G_z = linalg.solve_triangular(R, G.T, trans='T').T
     # unit rows again after the change of variables (same feasible set, better
     # conditioned active-set steps)
@@ -295,18 +329,24 @@ def _fit_exact(blk, ridge, solver, dual_start, confirm):
     above. If DAQP still stalls, the ridge is raised tenfold (up to
     :data:`FIT_MAX_RELATIVE_RIDGE`) before NNLS decides.
     """
-    w = np.sqrt(blk.weight)
-    B = w * blk.B
-    scale = float(np.einsum('ij,ij->', B, B))
+    # B (twice the target cells by K) is far larger than its Gram matrix, and the same
+    # fit term is solved again after cuts and margin resets: the Gram matrix and the
+    # factors are computed once per term
+    cache = blk.cache if blk.cache is not None else {}
+    if 'gram' not in cache:
+        cache['gram'] = (blk.weight * (blk.B.T @ blk.B), blk.weight * (blk.B.T @ blk.c))
+        cache['factors'] = {}
+    gram, rhs = cache['gram']
+    scale = float(np.trace(gram))
     ridge = max(ridge, 1e-12, FIT_RELATIVE_RIDGE * scale)
     info = {'iterations': 0}
     stalled = 0
     while True:
         last = solver != 'daqp' or ridge >= FIT_MAX_RELATIVE_RIDGE * scale
         try:
-            y, extra = solve_lsi(B, w * blk.c, ridge, blk.A, blk.b, solver=solver,
-                                 dual_start=dual_start, confirm=confirm, info=info,
-                                 fallback=last)
+            y, extra = solve_lsi_gram(gram, rhs, ridge, blk.A, blk.b, solver=solver,
+                                      dual_start=dual_start, confirm=confirm, info=info,
+                                      fallback=last, factors=cache['factors'])
             break
         except SolverStalledError as exc:
             stalled += exc.iterations
@@ -435,7 +475,7 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
             if memo is not None and keys is not None:
                 memo[j] = (keys[j], res.W_free[0], dual)
         else:
-            single = GoalBlock(np.ones(1), blk.A, blk.b, blk.B, blk.c, blk.weight)
+            single = GoalBlock(np.ones(1), blk.A, blk.b, blk.B, blk.c, blk.weight, blk.cache)
             y0 = None if warm_start is None else (warm_start.T @ features[j])[None, :]
             res = solve_policy_qp([single], ridge=ridge, min_norm=min_norm, warm_start=y0,
                                   **kwargs)

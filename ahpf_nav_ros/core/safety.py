@@ -458,7 +458,7 @@ def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=Non
         Goals whose fields must be safe, metres.
     constraints : SafetyConstraints
         Points (with their normal derivatives) and warm-start multipliers.
-    fit : list of (B, c, weight), optional
+    fit : list of (B, c, weight[, cache]), optional
         Per-goal fit terms (see :class:`GoalBlock`); None for the minimum-norm QP.
     ridge : float
     warm_start : ndarray, shape (F, K), optional
@@ -487,7 +487,9 @@ def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=Non
         A, b = constraints.rows(g, margins[j])
         blk = GoalBlock(s_goals[j], A, b)
         if fit is not None:
-            blk.B, blk.c, blk.weight = fit[j]
+            blk.B, blk.c, blk.weight = fit[j][:3]
+            # a fourth item: the term's cache (Gram matrix, factors) across solves
+            blk.cache = fit[j][3] if len(fit[j]) > 3 else None
         blocks.append(blk)
     if len(goals) <= len(features):
         # OSQP needs 20-40k ADMM iterations on the harder waypoints' blocks.
@@ -537,7 +539,7 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
         Updated in place: cuts, margins, multipliers.
     dense : BoundarySample
         The dense check's sample.
-    fit : list of (B, c, weight), optional
+    fit : list of (B, c, weight[, cache]), optional
         Per-goal fit terms; None for the minimum-norm QP.
     warm_start : ndarray, shape (F, K), optional
     log : callable, optional
