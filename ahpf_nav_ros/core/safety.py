@@ -23,6 +23,14 @@ from ahpf_nav_ros.core.qp import (GoalBlock, InfeasibleError, solve_ldp, solve_p
                                   solve_policy_qp)
 
 
+#: A first field whose dense check falls this many base margins short is taken as a
+#: margin at the edge of what the basis admits (see :func:`solve_with_cuts`).
+EDGE_DIP_RATIO = 10.0
+#: A cutting round with raised margins whose dense dip is this many times the previous
+#: round's is solved again at the base margins (see :func:`solve_with_cuts`).
+SWING_RATIO = 2.0
+
+
 def constraint_fractions(count, inset=0.02):
     """Positions along a panel for ``count`` constraint points, close to both ends.
 
@@ -572,6 +580,8 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
     rounds = []
     W = None
     halvings = 0
+    dipped = False
+    prev_worst = None
     if max_rounds is None:
         max_rounds = config.cutting_plane_rounds
     round_index = 0
@@ -638,8 +648,37 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
             log(f'  QP {round_index}: {len(goals)} goals x {len(constraints.sample)} points, '
                 f'{result.solve_time + result.setup_time:.2f} s, '
                 f'dense worst margin {worst:+.4f} m/s')
+        if round_index == 0 and halvings < backoff and not dipped \
+                and worst < -EDGE_DIP_RATIO * float(constraints.base.max()):
+            # so far short between the constraint points that the margin is at the edge
+            # of what the basis admits (its minimum-norm field is huge): halved once, as
+            # for an infeasible goal, before any cutting round. Only once: below the
+            # edge the dip shrinks in proportion to the margin (gen-17 waypoint 2:
+            # -8.2 m/s at 0.1, -1.0 at 0.05, then -0.52, -0.32, -0.23, -0.13 down to
+            # 0.0016), so further halvings only give the margin away.
+            dipped = True
+            halvings += 1
+            constraints.base *= 0.5
+            constraints.margins[:] = constraints.base
+            W = None
+            if log:
+                log(f'  the field dips to {worst:+.4f} m/s between the points: margins '
+                    f'lowered to {float(constraints.base.max()):.4f} m/s')
+            continue
         if worst > 0 or round_index == max_rounds:
             break
+        if raised and prev_worst is not None and worst < SWING_RATIO * prev_worst:
+            # The raised margins pushed the field to the edge of feasibility again: its
+            # dip grew many-fold (gen-17 waypoint 2: -1.12 -> -8.19 m/s; gen-12
+            # waypoint 1: -0.0078 -> -0.79). Solved again at the base margins with the
+            # cuts so far; this field's points are not added.
+            constraints.margins[:] = constraints.base
+            if log:
+                log(f'  the raised margins made the dip {worst / prev_worst:.0f} x deeper: '
+                    'back to the base margins')
+            round_index += 1
+            continue
+        prev_worst = worst
         # per dense goal: half the base margin of its nearest training goal
         target = 0.5 * constraints.base[nearest]
         # The worst short point of each panel only: neighbours on the same panel are
