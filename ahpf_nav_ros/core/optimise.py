@@ -265,9 +265,25 @@ class _Context:
         self.step_floor = step_floor(float(self.dense(initial.W_free).min()),
                                      config.safety_margin)
 
-    def design(self, j):
-        """Fit design of training goal ``j`` on the grid, shape (2 N, K)."""
-        return design_matrix(self.basis, self.grid, self.goals[j], self.grid_grad)
+    def cell_fit(self, j, cells, targets):
+        """Fit design and target of training goal ``j`` on some grid cells.
+
+        Parameters
+        ----------
+        j : int
+        cells : ndarray of int, shape (P,)
+            Indices into :attr:`grid`.
+        targets : list of ndarray, shape (N, 2)
+            Per training goal, the target velocities on the grid, m/s.
+
+        Returns
+        -------
+        B : ndarray, shape (2 P, K)
+        c : ndarray, shape (2 P,)
+            Target minus the goal term, m/s.
+        """
+        B = design_matrix(self.basis, self.grid[cells], self.goals[j], self.grid_grad[cells])
+        return B, (targets[j] - self.base[j])[cells].ravel()
 
     def dense(self, W):
         """Dense-check inward speeds of the policy with weights ``W``, shape (G, R)."""
@@ -320,9 +336,7 @@ class _Context:
         fit = []
         for j in range(len(self.goals)):
             cells = np.flatnonzero(weights_valid[j])
-            B = design_matrix(self.basis, self.grid[cells], self.goals[j],
-                              self.grid_grad[cells])
-            c = (targets[j] - self.base[j])[cells].ravel()
+            B, c = self.cell_fit(j, cells, targets)
             fit.append((B, c, 1.0 / max(2 * len(cells), 1), {}))
         return fit
 
@@ -629,18 +643,19 @@ def _pgd_steps(ctx, W0, targets, valid):
     acc_g = np.zeros_like(W)
     acc_dx = np.zeros_like(W)
     rho, eps = cfg.pgd_rho, cfg.pgd_eps
+    # the batch and the targets stay fixed over the steps: each goal's design once
+    terms = []
+    for j in range(len(ctx.goals)):
+        cells = np.flatnonzero(valid[j] & batch)
+        if len(cells):
+            terms.append((j, *ctx.cell_fit(j, cells, targets), len(cells)))
     for _ in range(cfg.pgd_steps_per_refresh):
         grad = np.zeros_like(W)
-        for j in range(len(ctx.goals)):
-            ok = valid[j] & batch
-            if not ok.any():
-                continue
-            keep = np.repeat(ok, 2)
-            B = ctx.design(j)[keep]
+        for j, B, c, n_cells in terms:
             y = W.T @ ctx.s_goals[j]
-            resid = B @ y - (targets[j] - ctx.base[j]).ravel()[keep]
+            resid = B @ y - c
             # d/dW ||B W^T s - c||^2 / n = 2 s (B^T r)^T / n  (eq. 23, mean of eq. 25)
-            grad += 2.0 * np.outer(ctx.s_goals[j], B.T @ resid) / ok.sum()
+            grad += 2.0 * np.outer(ctx.s_goals[j], B.T @ resid) / n_cells
         grad /= len(ctx.goals)
         grad += 2.0 * cfg.ridge * W
         # Alg. 2, with one global rate from all parameters' statistics.

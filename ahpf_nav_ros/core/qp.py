@@ -230,8 +230,7 @@ def solve_ldp_daqp(G, h, dual_start=None, confirm=True, fallback=True, iter_limi
     return x, np.zeros(len(h)), iterations
 
 
-def solve_lsi(B, c, ridge, G, h, solver='nnls', dual_start=None, confirm=True, info=None,
-              fallback=True):
+def solve_lsi(B, c, ridge, G, h, solver='nnls', dual_start=None, confirm=True, info=None):
     """Constrained least squares ``min ||B x - c||^2 + ridge ||x||^2  s.t.  G x >= h``.
 
     Reduced to a least-distance programme (Lawson and Hanson): with
@@ -254,8 +253,6 @@ def solve_lsi(B, c, ridge, G, h, solver='nnls', dual_start=None, confirm=True, i
         See :func:`solve_ldp_daqp`.
     info : dict, optional
         ``'daqp'``: receives ``iterations``, DAQP's active-set iterations.
-    fallback : bool
-        ``'daqp'``: see :func:`solve_ldp_daqp`.
 
     Returns
     -------
@@ -264,8 +261,7 @@ def solve_lsi(B, c, ridge, G, h, solver='nnls', dual_start=None, confirm=True, i
         Active rows (``'nnls'``) or the multipliers (``'daqp'``, shape (R,)).
     """
     return solve_lsi_gram(B.T @ B, B.T @ c, ridge, G, h, solver=solver,
-                          dual_start=dual_start, confirm=confirm, info=info,
-                          fallback=fallback)
+                          dual_start=dual_start, confirm=confirm, info=info)
 
 
 def solve_lsi_gram(gram, rhs, ridge, G, h, solver='nnls', dual_start=None, confirm=True,
@@ -278,10 +274,12 @@ def solve_lsi_gram(gram, rhs, ridge, G, h, solver='nnls', dual_start=None, confi
         ``B^T B``.
     rhs : ndarray, shape (n,)
         ``B^T c``.
+    fallback : bool
+        ``'daqp'``: see :func:`solve_ldp_daqp`.
     factors : dict, optional
         ``ridge -> (R, d)``, filled and reused: the Cholesky factor and the shifted
         target of earlier solves with the same Gram matrix.
-    ridge, G, h, solver, dual_start, confirm, info, fallback
+    ridge, G, h, solver, dual_start, confirm, info
         As in :func:`solve_lsi`.
 
     Returns
