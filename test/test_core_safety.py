@@ -236,3 +236,85 @@ def test_margins_raised_by_an_earlier_solve_fall_back_to_the_base_ones(
                                 max_rounds=0)
     assert np.all(np.isfinite(W)) and rounds[0]['dense_worst_margin'] > 0
     np.testing.assert_array_equal(constraints.margins, constraints.base)
+
+
+class ScriptedDense:
+    """The real dense sample, whose worst inward speed in check ``i`` is set to
+    ``script[i]`` (m/s; None leaves the check as computed).
+
+    It records, per check, the margins and the number of constraint points the QP just
+    solved with, so a test can see what :func:`solve_with_cuts` asked of each round.
+    """
+
+    def __init__(self, dense, constraints, script):
+        self.dense = dense
+        self.constraints = constraints
+        self.script = list(script)
+        self.seen = []
+
+    def margins(self, goals, weights):
+        margins = self.dense.margins(goals, weights)
+        self.seen.append((self.constraints.margins.copy(), self.constraints.base.copy(),
+                          len(self.constraints.sample)))
+        forced = self.script[len(self.seen) - 1] if len(self.seen) <= len(self.script) \
+            else None
+        if forced is not None:
+            margins.flat[np.argmin(margins)] = forced
+        return margins
+
+    def take(self, index):
+        return self.dense.take(index)
+
+
+def _waypoint_2_at_base(paper_initial):
+    constraints = paper_initial[2][1]['constraints'].copy()
+    constraints.margins[:] = constraints.base
+    return paper_initial[2][0], constraints
+
+
+def test_a_first_field_dipping_ten_margins_short_halves_the_margin_once(
+        paper_workspace, paper_config, paper_basis, paper_initial):
+    from ahpf_nav_ros.core.safety import EDGE_DIP_RATIO, dense_sample, solve_with_cuts
+
+    panels, basis = paper_basis
+    policy, constraints = _waypoint_2_at_base(paper_initial)
+    base = constraints.base.copy()
+    deep = -2 * EDGE_DIP_RATIO * float(base.max())
+    # both first fields dip; halvings are allowed three times, the rule takes one
+    dense = ScriptedDense(dense_sample(basis, panels, paper_config), constraints,
+                          [deep, deep])
+    W, rounds = solve_with_cuts(policy, paper_workspace.waypoint(2), paper_config,
+                                constraints, dense, max_rounds=0, backoff=3)
+    assert len(rounds) == 2 and [r['round'] for r in rounds] == [0, 0]
+    np.testing.assert_allclose(constraints.base, 0.5 * base)
+    np.testing.assert_allclose(dense.seen[0][0], base)
+    np.testing.assert_allclose(dense.seen[1][0], 0.5 * base)
+    assert np.all(np.isfinite(W))
+
+
+@pytest.mark.parametrize('second, swings', [(-1.0, True), (-0.3, False)])
+def test_a_raised_round_whose_dip_deepens_twofold_goes_back_to_the_base_margins(
+        paper_workspace, paper_config, paper_basis, paper_initial, second, swings):
+    """After a swing the round is solved again at the base margins without its points,
+    and the margins are not raised again in that call; a dip that deepens less than
+    ``SWING_RATIO``-fold keeps its raised margins and its points."""
+    from ahpf_nav_ros.core.safety import dense_sample, solve_with_cuts
+
+    panels, basis = paper_basis
+    policy, constraints = _waypoint_2_at_base(paper_initial)
+    b = float(constraints.base.max())
+    script = [-0.2 * b, second * b, -0.3 * b]
+    dense = ScriptedDense(dense_sample(basis, panels, paper_config), constraints, script)
+    W, rounds = solve_with_cuts(policy, paper_workspace.waypoint(2), paper_config,
+                                constraints, dense, max_rounds=6)
+    (m0, base, n0), (m1, _, n1), (m2, _, n2), (m3, _, n3) = dense.seen[:4]
+    np.testing.assert_allclose(m0, base)
+    assert np.any(m1 > base + 1e-12) and n1 > n0   # round 0 raised a margin, added a cut
+    if swings:
+        np.testing.assert_allclose(m2, base)
+        assert n2 == n1                             # the swung field's points left out
+        np.testing.assert_allclose(m3, base)        # ... and no raise after the swing
+        assert n3 > n2                              # round 2's cuts still join
+    else:
+        assert np.all(m2 >= m1 - 1e-12) and np.any(m2 > m1 + 1e-12) and n2 > n1
+    assert rounds[-1]['dense_worst_margin'] > 0 and np.all(np.isfinite(W))

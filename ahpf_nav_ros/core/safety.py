@@ -581,6 +581,7 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
     W = None
     halvings = 0
     dipped = False
+    swung = False
     prev_worst = None
     if max_rounds is None:
         max_rounds = config.cutting_plane_rounds
@@ -671,8 +672,11 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
             # The raised margins pushed the field to the edge of feasibility again: its
             # dip grew many-fold (gen-17 waypoint 2: -1.12 -> -8.19 m/s; gen-12
             # waypoint 1: -0.0078 -> -0.79). Solved again at the base margins with the
-            # cuts so far; this field's points are not added.
+            # cuts so far; this field's points are not added, and the margins are not
+            # raised again in this call: on gen-17 waypoint 2 every later raise swung
+            # back to the edge (QPs 5 and 8, -8.19 and -10.5 m/s).
             constraints.margins[:] = constraints.base
+            swung = True
             if log:
                 log(f'  the raised margins made the dip {worst / prev_worst:.0f} x deeper: '
                     'back to the base margins')
@@ -692,10 +696,11 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
         # already recover part of it, and a margin raised too far makes the QP
         # infeasible (a -4 m/s dip between points is not cured by asking for +2 m/s).
         shortfall = 0.5 * np.maximum(target - margins.min(axis=1), 0.0)
-        for j in range(len(goals)):
-            mine = shortfall[nearest == j]
-            if len(mine):
-                constraints.margins[j] += min(mine.max(), 0.5 * constraints.base[j])
+        if not swung:
+            for j in range(len(goals)):
+                mine = shortfall[nearest == j]
+                if len(mine):
+                    constraints.margins[j] += min(mine.max(), 0.5 * constraints.base[j])
         round_index += 1
     return W, rounds
 
