@@ -16,6 +16,7 @@ single-threaded workers and prints the wall time beside the one-process sum.
 """
 
 import argparse
+import json
 import sys
 import tempfile
 import time
@@ -69,12 +70,39 @@ def site(size):
 
 
 def time_one(ws, config):
-    """Train the first waypoint; seconds of the initial policy and of the rest."""
+    """Train the first waypoint; its info and seconds of the initial policy and in all."""
     t0 = time.perf_counter()
     _, _, info = train_waypoint(ws, ws.waypoint_ids[0], config, log=lambda m: None)
     total = time.perf_counter() - t0
     initial = info['initial']['time_s']
     return info, initial, total
+
+
+def row(size, ws, info, initial, total):
+    """One table row: the site's size, panels, and where the seconds went."""
+    free = ws.free_space
+    parts = info.get('optimiser', {}).get('timings', {})
+    return {'nominal_m': size,
+            'boundary_m': free.exterior.length + sum(r.length for r in free.interiors),
+            'holes': len(free.interiors), 'panels': info.get('panels'),
+            'basis': info['basis_size'], 'initial_s': initial,
+            'rollouts_s': parts.get('rollouts_s'), 'fits_s': parts.get('fits_s'),
+            'optimise_s': total - initial, 'total_s': total,
+            'margin': info['safety']['worst_margin']}
+
+
+#: (row key, title, format spec); each column is as wide as its title
+COLUMNS = (('nominal_m', 'nominal', 'd'), ('boundary_m', 'boundary m', '.1f'),
+           ('holes', 'holes', 'd'), ('panels', 'panels', 'd'), ('basis', 'basis', 'd'),
+           ('initial_s', 'initial s', '.1f'), ('rollouts_s', 'rollouts s', '.1f'),
+           ('fits_s', 'fits s', '.1f'), ('optimise_s', 'optimise s', '.1f'),
+           ('total_s', 'total s', '.1f'), ('margin', 'margin m/s', '+.4f'))
+
+
+def format_row(values):
+    """A row of :data:`COLUMNS`; '-' where the code measured did not report a part."""
+    return ' '.join(('-' if values.get(key) is None else format(values[key], spec))
+                    .rjust(len(title)) for key, title, spec in COLUMNS)
 
 
 def main(argv=None):
@@ -86,23 +114,24 @@ def main(argv=None):
     parser.add_argument('--dask', type=int, default=0,
                         help='also train every waypoint of the largest size on a local '
                              'Dask cluster of this many workers')
+    parser.add_argument('--json', help='also write the rows to this file')
     args = parser.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(',')]
     config = TrainingConfig() if args.method is None else TrainingConfig(method=args.method)
     # compile the kernels outside the timings
     train_waypoint(site(30), 1, TrainingConfig(method='initial'), log=lambda m: None)
-    print(f'method {config.method}, one waypoint per site, one process')
-    head = (f'{"nominal":>7} {"boundary m":>10} {"holes":>5} {"panels":>6} '
-            f'{"initial s":>9} {"optimise s":>10} {"total s":>8} {"margin":>8}')
-    print(head)
+    print(f'method {config.method}, one waypoint per site, one process; rollouts and fits '
+          'are parts of "optimise"')
+    print(' '.join(title for _, title, _ in COLUMNS))
+    rows = []
     for size in sizes:
         ws = site(size)
-        free = ws.free_space
-        length = free.exterior.length + sum(r.length for r in free.interiors)
         info, initial, total = time_one(ws, config)
-        print(f'{size:>7} {length:>10.1f} {len(free.interiors):>5} {info["basis_size"]:>6} '
-              f'{initial:>9.1f} {total - initial:>10.1f} {total:>8.1f} '
-              f'{info["safety"]["worst_margin"]:>+8.4f}', flush=True)
+        rows.append(row(size, ws, info, initial, total))
+        print(format_row(rows[-1]), flush=True)
+        if args.json:
+            with open(args.json, 'w') as f:
+                json.dump({'method': config.method, 'rows': rows}, f, indent=1)
     if args.dask:
         ws = site(max(sizes))
         with tempfile.TemporaryDirectory() as out:

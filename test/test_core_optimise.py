@@ -32,6 +32,16 @@ def test_policy_iteration_lowers_the_evaluated_cost(optimised):
     assert opt['best_mean_cost'] < 0.9 * opt['initial_mean_cost']
 
 
+def test_the_optimisers_parts_are_timed_within_its_run(optimised):
+    _, _, opt, _ = optimised
+    parts = opt['timings']
+    assert set(parts) == {'rollouts_s', 'targets_s', 'fits_s', 'safe_steps_s',
+                          'circulation_qps_s'}
+    # every round rolls out, derives targets, fits and steps; no part overlaps another
+    assert all(parts[k] > 0 for k in ('rollouts_s', 'targets_s', 'fits_s', 'safe_steps_s'))
+    assert sum(parts.values()) <= opt['time_s']
+
+
 def test_optimised_policy_is_safe_and_converges(optimised, paper_workspace, paper_basis):
     _, policy, _, config = optimised
     panels, _ = paper_basis

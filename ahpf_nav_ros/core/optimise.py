@@ -31,6 +31,7 @@ improved by less than 0.1 % over the best for two rounds in a row.
 """
 
 import time
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -264,6 +265,18 @@ class _Context:
         self.s_dense = self.features(self.dense_goals)
         self.step_floor = step_floor(float(self.dense(initial.W_free).min()),
                                      config.safety_margin)
+        #: seconds spent per part of policy iteration (what grows with the map)
+        self.timings = {'rollouts_s': 0.0, 'targets_s': 0.0, 'fits_s': 0.0,
+                        'safe_steps_s': 0.0, 'circulation_qps_s': 0.0}
+
+    @contextmanager
+    def timed(self, part):
+        """Add the time of the ``with`` block to ``timings[part]``."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[part] += time.perf_counter() - t0
 
     def cell_fit(self, j, cells, targets):
         """Fit design and target of training goal ``j`` on some grid cells.
@@ -303,8 +316,9 @@ class _Context:
         t : float
             The step taken, in [0, eta].
         """
-        m_cur = self.dense(W_cur)
-        m_new = self.dense(W_new)
+        with self.timed('safe_steps_s'):
+            m_cur = self.dense(W_cur)
+            m_new = self.dense(W_new)
         floor = min(float(m_cur.min()), self.step_floor)
         short = m_new < floor
         t = eta
@@ -320,7 +334,8 @@ class _Context:
             if starts is None else starts
         all_s = np.repeat(starts, len(self.goals), axis=0)
         all_g = np.tile(self.goals, (len(starts), 1))
-        res = rollout_policy(policy, self.ws, all_s, all_g, self.cfg, record=record)
+        with self.timed('rollouts_s'):
+            res = rollout_policy(policy, self.ws, all_s, all_g, self.cfg, record=record)
         ok = res.converged
         mean = float(np.mean(res.cost[ok])) if ok.any() else np.inf
         if not ok.all():
@@ -345,9 +360,11 @@ class _Context:
 
         The cuts this fit adds stay in :attr:`constraints` for the later fits.
         """
-        W, _ = solve_with_cuts(self.initial, self.waypoint, self.cfg, self.constraints,
-                               self.dense_sample, fit=self.fit_terms(targets, weights_valid),
-                               warm_start=warm, max_rounds=1)
+        with self.timed('fits_s'):
+            W, _ = solve_with_cuts(self.initial, self.waypoint, self.cfg, self.constraints,
+                                   self.dense_sample,
+                                   fit=self.fit_terms(targets, weights_valid),
+                                   warm_start=warm, max_rounds=1)
         return W
 
     def targets_from_rollouts(self, res, goals_per_traj):
@@ -406,7 +423,8 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
     policy : FatasPolicy
         The best evaluated policy (every iterate is safe on the dense check).
     info : dict
-        ``history`` (per iteration: mean cost, step taken, time), timings, method.
+        ``history`` (per iteration: mean cost, step taken, time), ``timings`` (seconds
+        of rollouts, targets, fits, safe steps and circulation QPs), method.
     """
     t0 = time.perf_counter()
     ctx = _Context(workspace, initial, panels, waypoint, config, seed, dense=dense,
@@ -427,7 +445,8 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
         history.append({'iteration': 0, 'label': 'circulation', 'mean_cost': best_cost,
                         'step': 1.0, 'time_s': time.perf_counter() - t0})
     if config.warm_start == 'eikonal':
-        targets, valid = ctx.targets_from_optimum()
+        with ctx.timed('targets_s'):
+            targets, valid = ctx.targets_from_optimum()
         W_fit = ctx.fit(targets, valid, current.W_free)
         W, step = ctx.safe_step(current.W_free, W_fit, 1.0)
         candidate = initial.with_weights(W)
@@ -442,10 +461,12 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
             current = candidate
     stale = 0
     for it in range(1, config.iterations + 1):
-        targets, valid = ctx.targets_from_rollouts(res, goals_per)
+        with ctx.timed('targets_s'):
+            targets, valid = ctx.targets_from_rollouts(res, goals_per)
         try:
             if config.method == 'pgd':
-                W_new = _pgd_steps(ctx, current.W_free, targets, valid)
+                with ctx.timed('fits_s'):
+                    W_new = _pgd_steps(ctx, current.W_free, targets, valid)
             else:
                 W_new = ctx.fit(targets, valid, current.W_free)
         except InfeasibleError:
@@ -470,7 +491,8 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
             break
     info = {'history': history, 'best_mean_cost': best_cost,
             'initial_mean_cost': history[0]['mean_cost'], 'method': config.method,
-            'warm_start': config.warm_start, 'time_s': time.perf_counter() - t0}
+            'warm_start': config.warm_start, 'time_s': time.perf_counter() - t0,
+            'timings': dict(ctx.timings)}
     if search is not None:
         info['circulation'] = search
     return best, info
@@ -595,7 +617,8 @@ def circulation_search(ctx, initial, initial_cost, log=print):
         col = k + int(hole)
         choice = None
         for gamma in circulation_candidates(ctx.cfg):
-            policy, cuts = fixed_column_policy(ctx, initial, {**fixed, col: float(gamma)})
+            with ctx.timed('circulation_qps_s'):
+                policy, cuts = fixed_column_policy(ctx, initial, {**fixed, col: float(gamma)})
             if policy is None:
                 tried.append({'hole': int(hole), 'gamma': float(gamma), 'cost': None})
                 log(f'circulation: hole {hole} gamma {gamma:+.3f}: no safe field')

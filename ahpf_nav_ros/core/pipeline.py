@@ -158,7 +158,8 @@ def _train_waypoint(workspace, wid, config, seed, log, progress):
     if progress:
         progress(1, total, 'initial policy')
     constraints = init_info.pop('constraints')
-    info = {'initial': init_info, 'basis_size': len(basis), 'method': config.method,
+    info = {'initial': init_info, 'basis_size': len(basis), 'panels': len(panels),
+            'method': config.method,
             'refinements': refinements}
     final = initial
     if config.method != 'initial':
