@@ -20,6 +20,7 @@ import json
 import sys
 import tempfile
 import time
+from dataclasses import replace
 
 from ahpf_nav_ros.core.config import TrainingConfig
 from ahpf_nav_ros.core.pipeline import train_waypoint, train_workspace
@@ -118,8 +119,10 @@ def main(argv=None):
     args = parser.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(',')]
     config = TrainingConfig() if args.method is None else TrainingConfig(method=args.method)
-    # compile the kernels outside the timings
-    train_waypoint(site(30), 1, TrainingConfig(method='initial'), log=lambda m: None)
+    # compile the kernels outside the timings, the rollouts' too (about 13 s, which an
+    # initial-only warm-up left in the first site's optimiser time)
+    train_waypoint(site(30), 1, replace(config, iterations=1, boundary_starts=8),
+                   log=lambda m: None)
     print(f'method {config.method}, one waypoint per site, one process; rollouts and fits '
           'are parts of "optimise"')
     print(' '.join(title for _, title, _ in COLUMNS))
