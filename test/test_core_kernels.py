@@ -106,7 +106,8 @@ def test_precomputed_margins_and_rows_match_the_field(paper_workspace, paper_bas
 
 
 def test_optimal_law_keeps_direction_at_the_optimal_speed(paper_workspace, paper_initial):
-    policy = paper_initial[4][0]
+    trained = paper_initial[4][0]
+    policy = FatasPolicy(trained.basis, trained.features, trained.W, 'paper')
     optimal = FatasPolicy(policy.basis, policy.features, policy.W, 'optimal', 0.8)
     rng = np.random.default_rng(6)
     pts = free_points(paper_workspace, rng, 300)

@@ -29,7 +29,9 @@ def test_policy_iteration_lowers_the_evaluated_cost(optimised):
     _, _, opt, _ = optimised
     costs = [h['mean_cost'] for h in opt['history']]
     assert opt['best_mean_cost'] == min(costs)
-    assert opt['best_mean_cost'] < 0.9 * opt['initial_mean_cost']
+    # the optimal speed law (the default) leaves the fits less to gain than the paper
+    # law did: waypoint 4 went 6.28 -> 6.13 under it (and 10.6 -> 6.1 under the paper law)
+    assert opt['best_mean_cost'] < 0.98 * opt['initial_mean_cost']
 
 
 def test_the_optimisers_parts_are_timed_within_its_run(optimised):
@@ -160,12 +162,13 @@ def test_a_fit_on_few_target_cells_is_solved_not_called_infeasible(tmp_path):
     # gen-06 waypoint 1: its first rollouts give targets on 436 grid cells for 504 basis
     # functions, B^T B is nearly singular, and DAQP called the fit's rows infeasible
     # although the initial policy had just met them: the optimiser stopped at once.
-    # That basis had no wall doublets; with them the targets cover 3,560 cells
+    # That basis had no wall doublets (with them the targets cover 3,560 cells) and flew
+    # the paper's speed law (with the optimal one, 3,027)
     from ahpf_nav_ros.core import map_suite
     from ahpf_nav_ros.core.pipeline import _safe_initial
 
     ws = map_suite.load('gen-06', str(tmp_path)).workspace
-    config = replace(ws.training_config, wall_doublets=False)
+    config = replace(ws.training_config, wall_doublets=False, speed_law='paper')
     panels, _, dense, initial, info, _ = _safe_initial(ws, 1, config, log=lambda m: None)
     ctx = _Context(ws, initial, panels, ws.waypoint(1), config, seed=0, dense=dense,
                    constraints=info['constraints'])

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 import shapely
 
+from ahpf_nav_ros.core.policy import FatasPolicy
 from ahpf_nav_ros.core.rollout import CONVERGED, rollout_policy
 from ahpf_nav_ros.core.safety import (constraint_points, dense_check, region_goal_grid,
                                       safety_rows)
@@ -58,6 +59,12 @@ def boundary_samples(free_space, spacing):
     return np.concatenate(points), np.concatenate(normals)
 
 
+def raw_field(policy):
+    """The same weights flown as the field ``u`` itself: margins and rows are of ``u``,
+    whatever speed law the policy flies (a positive rescaling of ``u``)."""
+    return FatasPolicy(policy.basis, policy.features, policy.W, 'paper')
+
+
 @pytest.fixture(scope='module')
 def dense_boundary(paper_workspace):
     return boundary_samples(paper_workspace.free_space, SPACING)
@@ -88,7 +95,7 @@ def test_initial_policy_passes_the_dense_check(paper_workspace, paper_config, pa
     # the report stored by initial_policy is the same check
     assert info['safety'] == report.to_dict()
     # and the worst point really has that inward speed
-    u = policy.velocity(report.worst_point, report.worst_goal)
+    u = raw_field(policy).velocity(report.worst_point, report.worst_goal)
     assert np.dot(report.worst_normal, u) == pytest.approx(report.worst_margin, abs=1e-12)
 
 
@@ -128,7 +135,7 @@ def test_initial_policy_satisfies_its_own_safety_rows(paper_workspace, paper_con
         slack = A @ y - b
         assert slack.min() > -1e-6
         # rows are the field: n . u - margin
-        u = policy.velocity(points, g)
+        u = raw_field(policy).velocity(points, g)
         np.testing.assert_allclose(slack, np.einsum('nd,nd->n', normals, u) - margins[j],
                                    atol=1e-9)
 

@@ -124,9 +124,11 @@ class TrainingConfig:
     rollout_tolerance : float
         Distance to the goal at which a rollout stops and the exact tail is added, m.
     speed_law : str
-        ``'paper'`` (the field ``u`` of eq. 5) or ``'optimal'`` (``u``'s direction at
-        the optimal speed ``sqrt(alpha / beta) r``); recorded in the policy files and
-        used by training, evaluation and the nodes alike.
+        ``'optimal'`` (``u``'s direction at the speed the cost prefers,
+        ``sqrt(alpha / beta) r``) or ``'paper'`` (the field ``u`` of eq. 5 itself);
+        recorded in the policy files and used by training, evaluation and the nodes
+        alike. Both fly the same streamlines, so safety and convergence do not depend on
+        it; the cost does (docs/defaults.md, "The speed law").
     method : str
         Policy improvement: ``'qp'`` (exact constrained least squares), ``'pgd'`` (the
         paper's projected gradient descent) or ``'initial'`` (no optimisation).
@@ -192,7 +194,7 @@ class TrainingConfig:
     record_spacing: float = 0.02
     record_dt: float = 0.05
     rollout_tolerance: float = 1e-3
-    speed_law: str = 'paper'
+    speed_law: str = 'optimal'
     method: str = 'qp'
     warm_start: str = 'min_norm'
     iterations: int = 6

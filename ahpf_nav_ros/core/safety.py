@@ -723,7 +723,7 @@ def _certified_or_exact(features, goals, constraints, fit, config, j):
                       solver='nnls')
 
 
-def initial_policy(basis, panels, waypoint, config, log=None, dense=None, speed_law='paper',
+def initial_policy(basis, panels, waypoint, config, log=None, dense=None, speed_law=None,
                    gain=1.0):
     """The safe, convergent minimum-norm policy of eq. 13, with cutting planes.
 
@@ -741,9 +741,11 @@ def initial_policy(basis, panels, waypoint, config, log=None, dense=None, speed_
         Receives progress strings.
     dense : BoundarySample, optional
         The dense check's sample (computed if not given).
-    speed_law : str
+    speed_law : str, optional
+        ``'paper'`` or ``'optimal'`` (default ``config.speed_law``).
     gain : float
-        Passed to the policy (:class:`FatasPolicy`).
+        ``sqrt(alpha / beta)`` of the workspace, 1/s; passed to the policy
+        (:class:`FatasPolicy`).
 
     Returns
     -------
@@ -763,7 +765,7 @@ def initial_policy(basis, panels, waypoint, config, log=None, dense=None, speed_
     features = goal_features_for(waypoint, config)
     template = FatasPolicy.from_free_weights(basis, features,
                                              np.zeros((len(features), len(basis))),
-                                             speed_law, gain)
+                                             speed_law or config.speed_law, gain)
     if dense is None:
         dense = dense_sample(basis, panels, config)
     points, normals = constraint_points(panels, config)
