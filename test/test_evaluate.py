@@ -266,6 +266,7 @@ def test_json_has_every_number_and_no_nan(evaluated):
     data = json.loads(text, parse_constant=refuse)
     assert data['schema'] == results.SCHEMA
     assert data['method'] == 'initial' and data['paper_workspace'] is True
+    assert data['speed_law'] == evaluated.manifest['speed_law'] == 'optimal'
     tc = evaluated.manifest['transition_costs']
     assert data['sets']['centres']['costs']['initial'] == tc['initial']
     assert data['sets']['centres']['costs']['final'] == tc['final']
@@ -306,7 +307,7 @@ def test_report_references_figures_and_tables(evaluated):
     for needle in ('Table I analogue', 'Table II analogue', 'Table V analogue',
                    'Table VI analogue', '100.68 (63.36)', 'paper RRT* / our V*',
                    'ATSP', 'numpy ', 'ompl ',
-                   'evaluate_policies ', 'Dense safety check'):
+                   'evaluate_policies ', 'Dense safety check', 'speed law **optimal**'):
         assert needle in text, needle
     ratio = evaluated.data['sets']['centres']['ratios']['final']['mean']
     assert f'final {ratio:.3f} mean' in text

@@ -14,7 +14,7 @@ goal waypoint, NaN on the diagonal and for failures); :func:`to_jsonable` conver
 for ``--json`` (NaN becomes ``null``). Layout::
 
     {'schema', 'created', 'policy_dir', 'unavailable': {id: reason}, 'workspace': {...},
-     'method', 'method_note',
+     'method', 'method_note', 'speed_law',
      'paper_workspace', 'options': {...},
      'sets': {'centres': SET, 'disturbed': SET},
      'safety': {'passed', 'waypoints': [...]}, 'training': {...}, 'optimiser': {...},
@@ -419,6 +419,8 @@ def evaluate_directory(directory, *, rrt=True, rrt_trials=RRT_TRIALS,
                       'bounds': list(workspace.bounds)},
         'method': manifest.get('method'),
         'method_note': METHOD_NOTES.get(manifest.get('method'), 'unknown method'),
+        # files written before the law was recorded flew the paper's law
+        'speed_law': manifest.get('speed_law', 'paper'),
         'training_seed': manifest.get('seed'),
         'paper_workspace': paper,
         'options': options,
