@@ -16,15 +16,16 @@ single-threaded workers and prints the wall time beside the one-process sum.
 """
 
 import argparse
-import json
 import sys
 import tempfile
 import time
 from dataclasses import replace
 
+from ahpf_nav_ros.core import map_suite
 from ahpf_nav_ros.core.config import TrainingConfig
 from ahpf_nav_ros.core.pipeline import train_waypoint, train_workspace
 from ahpf_nav_ros.core.workspace import Workspace
+from ahpf_nav_ros.evaluation.results import write_json
 
 #: (nominal boundary m, hall width m, hall height m, racks per row, rows, rack length m)
 SITES = {
@@ -81,11 +82,10 @@ def time_one(ws, config):
 
 def row(size, ws, info, initial, total):
     """One table row: the site's size, panels, and where the seconds went."""
-    free = ws.free_space
+    length, holes = map_suite.boundary_stats(ws)
     parts = info.get('optimiser', {}).get('timings', {})
-    return {'nominal_m': size,
-            'boundary_m': free.exterior.length + sum(r.length for r in free.interiors),
-            'holes': len(free.interiors), 'panels': info.get('panels'),
+    return {'nominal_m': size, 'boundary_m': length, 'holes': holes,
+            'panels': info.get('panels'),
             'basis': info['basis_size'], 'initial_s': initial,
             'rollouts_s': parts.get('rollouts_s'), 'fits_s': parts.get('fits_s'),
             'optimise_s': total - initial, 'total_s': total,
@@ -133,8 +133,8 @@ def main(argv=None):
         rows.append(row(size, ws, info, initial, total))
         print(format_row(rows[-1]), flush=True)
         if args.json:
-            with open(args.json, 'w') as f:
-                json.dump({'method': config.method, 'rows': rows}, f, indent=1)
+            # after every site, so a long run keeps what it measured
+            write_json({'method': config.method, 'rows': rows}, args.json)
     if args.dask:
         ws = site(max(sizes))
         with tempfile.TemporaryDirectory() as out:
