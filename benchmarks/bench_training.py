@@ -10,12 +10,17 @@ worst dense margin, so it says which part grows how.
     .venv/bin/python benchmarks/bench_training.py                     # every size
     .venv/bin/python benchmarks/bench_training.py --sizes 30,70 --method initial
     .venv/bin/python benchmarks/bench_training.py --sizes 500 --dask 2   # all waypoints
+    .venv/bin/python benchmarks/bench_training.py --sizes 150 --profile /tmp/p150
 
-``--dask N`` trains every waypoint of the largest site on a local Dask cluster of N
+``--profile PREFIX`` runs each site's waypoint under cProfile, writes the statistics to
+``PREFIX_<size>.prof`` (for ``pstats`` or snakeviz) and prints the functions that took
+the most time. ``--dask N`` trains every waypoint of the largest site on a local Dask cluster of N
 single-threaded workers and prints the wall time beside the one-process sum.
 """
 
 import argparse
+import cProfile
+import pstats
 import sys
 import tempfile
 import time
@@ -71,10 +76,20 @@ def site(size):
     return Workspace.from_dict(rack_site(*SITES[size]))
 
 
-def time_one(ws, config):
-    """Train the first waypoint; its info and seconds of the initial policy and in all."""
+def time_one(ws, config, profile=None):
+    """Train the first waypoint; its info and seconds of the initial policy and in all.
+
+    ``profile``: a ``cProfile.Profile`` to run the training under (its overhead is in
+    the seconds).
+    """
     t0 = time.perf_counter()
-    _, _, info = train_waypoint(ws, ws.waypoint_ids[0], config, log=lambda m: None)
+    if profile is not None:
+        profile.enable()
+    try:
+        _, _, info = train_waypoint(ws, ws.waypoint_ids[0], config, log=lambda m: None)
+    finally:
+        if profile is not None:
+            profile.disable()
     total = time.perf_counter() - t0
     initial = info['initial']['time_s']
     return info, initial, total
@@ -116,6 +131,9 @@ def main(argv=None):
                         help='also train every waypoint of the largest size on a local '
                              'Dask cluster of this many workers')
     parser.add_argument('--json', help='also write the rows to this file')
+    parser.add_argument('--profile', metavar='PREFIX',
+                        help='profile each site: statistics to PREFIX_<size>.prof, and the '
+                             'costliest functions printed')
     args = parser.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(',')]
     config = TrainingConfig() if args.method is None else TrainingConfig(method=args.method)
@@ -129,9 +147,13 @@ def main(argv=None):
     rows = []
     for size in sizes:
         ws = site(size)
-        info, initial, total = time_one(ws, config)
+        profile = cProfile.Profile() if args.profile else None
+        info, initial, total = time_one(ws, config, profile)
         rows.append(row(size, ws, info, initial, total))
         print(format_row(rows[-1]), flush=True)
+        if profile is not None:
+            profile.dump_stats(f'{args.profile}_{size}.prof')
+            pstats.Stats(profile, stream=sys.stdout).sort_stats('tottime').print_stats(12)
         if args.json:
             # after every site, so a long run keeps what it measured
             write_json({'method': config.method, 'rows': rows}, args.json)
