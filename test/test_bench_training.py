@@ -1,0 +1,27 @@
+"""benchmarks/bench_training.py: one small site, its row, its JSON and its profile."""
+
+import json
+import os
+import pstats
+import runpy
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+BENCH = runpy.run_path(os.path.join(ROOT, 'benchmarks', 'bench_training.py'))
+
+
+def test_the_30_m_site_is_timed_profiled_and_written(tmp_path, capsys):
+    out = tmp_path / 'rows.json'
+    prefix = str(tmp_path / 'p')
+    assert BENCH['main'](['--sizes', '30', '--json', str(out), '--profile', prefix]) == 0
+    printed = capsys.readouterr().out
+    row = json.loads(out.read_text())['rows'][0]
+    assert row['nominal_m'] == 30 and 25 < row['boundary_m'] < 35 and row['holes'] == 1
+    assert row['panels'] > 0 and row['basis'] >= row['panels']
+    # the parts are parts of the whole, and the field passed the dense check's margin
+    assert 0 < row['rollouts_s'] + row['fits_s'] <= row['optimise_s'] <= row['total_s']
+    assert row['margin'] > 0
+    assert BENCH['format_row'](row) in printed
+    # the profile holds the training itself, and its table was printed
+    stats = pstats.Stats(prefix + '_30.prof')
+    assert any(name == 'train_waypoint' for _, _, name in stats.stats)
+    assert 'tottime' in printed
