@@ -6,6 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from ahpf_nav_ros.core import qp
 from ahpf_nav_ros.core.policy import RbfGoalFeatures
 from ahpf_nav_ros.core.qp import (GoalBlock, InfeasibleError, SolverStalledError, _fit_exact,
                                   solve_ldp, solve_ldp_daqp, solve_lsi, solve_per_goal,
@@ -188,6 +189,33 @@ def test_a_fit_on_collinear_columns_meets_its_rows_and_matches_nnls():
     assert np.min(G @ y - h) > -1e-9
     assert iterations > 0 and duals.shape == (50,)
     np.testing.assert_allclose(y, y_ref, rtol=0, atol=1e-7 * max(1, np.linalg.norm(y_ref)))
+
+
+def test_the_goals_of_a_fit_share_how_far_the_ridge_had_to_go(monkeypatch):
+    # DAQP held to one iteration stalls on every attempt (a real stall, not a mock):
+    # the first goal tries the least ridge, ten and a hundred times it, and NNLS solves
+    # it at the largest; a later goal of the same fit goes there at once, and a goal of
+    # another fit (its own escalation dict) starts from the least ridge again
+    monkeypatch.setitem(qp.DAQP_SETTINGS, 'iter_limit', 1)
+    rng = np.random.default_rng(29)
+    shared = {}
+    goals = []
+    for _ in range(2):
+        B, c = rng.normal(size=(60, 12)), rng.normal(size=60)
+        G, h = feasible_problem(rng, 12, 40)
+        goals.append(GoalBlock(np.ones(1), G, h, B, c, 1.0, {'escalation': shared}))
+    first = _fit_exact(goals[0], 0.0, 'daqp', None, False)
+    assert shared == {'steps': 2}
+    second = _fit_exact(goals[1], 0.0, 'daqp', np.ones(40), False)
+    alone = _fit_exact(replace(goals[1], cache={'escalation': {}}), 0.0, 'daqp',
+                       np.ones(40), False)
+    assert first[2] == 3 and second[2] == 1 and alone[2] == 3
+    for blk, (y, _, _) in zip(goals, (first, second)):
+        gram = blk.B.T @ blk.B
+        ridge = qp.FIT_MAX_RELATIVE_RIDGE * np.trace(gram)
+        y_ref, _ = qp.solve_lsi_gram(gram, blk.B.T @ blk.c, ridge, blk.A, blk.b)
+        np.testing.assert_allclose(y, y_ref, rtol=0, atol=1e-9 * np.linalg.norm(y_ref))
+    np.testing.assert_allclose(alone[0], second[0], rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize('min_norm', [True, False])

@@ -346,13 +346,16 @@ class _Context:
         """Per training goal, the fit term ``(B, c, weight, cache)`` on the valid grid cells.
 
         ``B`` is built for the valid cells only (often a third of the grid); ``cache``
-        keeps its Gram matrix across the fit's solves (:class:`.qp.GoalBlock`).
+        keeps its Gram matrix across the fit's solves (:class:`.qp.GoalBlock`), and one
+        ``'escalation'`` dict shared by the goals says how far the ridge had to be
+        raised for DAQP (:func:`.qp._fit_exact`).
         """
         fit = []
+        escalation = {}
         for j in range(len(self.goals)):
             cells = np.flatnonzero(weights_valid[j])
             B, c = self.cell_fit(j, cells, targets)
-            fit.append((B, c, 1.0 / max(2 * len(cells), 1), {}))
+            fit.append((B, c, 1.0 / max(2 * len(cells), 1), {'escalation': escalation}))
         return fit
 
     def fit(self, targets, weights_valid, warm):

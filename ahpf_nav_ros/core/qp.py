@@ -162,7 +162,8 @@ def solve_ldp(G, h):
     return -r[:-1] / r[-1], int(np.count_nonzero(u))
 
 
-def solve_ldp_daqp(G, h, dual_start=None, confirm=True, fallback=True, iter_limit=None):
+def solve_ldp_daqp(G, h, dual_start=None, confirm=True, fallback=True, iter_limit=None,
+                   retry_cold=True):
     """``min ||x||^2  s.t.  G x >= h`` with DAQP, optionally warm-started.
 
     Parameters
@@ -180,6 +181,9 @@ def solve_ldp_daqp(G, h, dual_start=None, confirm=True, fallback=True, iter_limi
         on a 1,000-column map); otherwise raise :class:`SolverStalledError`.
     iter_limit : int, optional
         DAQP's iteration limit (default that of :data:`DAQP_SETTINGS`).
+    retry_cold : bool
+        When DAQP stalls from ``dual_start``, try again from scratch before giving up
+        (a caller with a better next step, such as a larger ridge, says no).
 
     Returns
     -------
@@ -214,7 +218,8 @@ def solve_ldp_daqp(G, h, dual_start=None, confirm=True, fallback=True, iter_limi
         if flag == DAQP_OPTIMAL:
             return np.asarray(x, dtype=float), np.asarray(info['lam'], dtype=float), \
                 iterations
-        if 'dual_start' not in kwargs or (flag == DAQP_INFEASIBLE and not confirm):
+        if 'dual_start' not in kwargs or not retry_cold \
+                or (flag == DAQP_INFEASIBLE and not confirm):
             break
         # a warm start DAQP could not continue from: start again from scratch (an
         # unconfirmed 'infeasible' is taken as it is: callers then lower a margin)
@@ -265,7 +270,7 @@ def solve_lsi(B, c, ridge, G, h, solver='nnls', dual_start=None, confirm=True, i
 
 
 def solve_lsi_gram(gram, rhs, ridge, G, h, solver='nnls', dual_start=None, confirm=True,
-                   info=None, fallback=True, factors=None):
+                   info=None, fallback=True, factors=None, retry_cold=True):
     """:func:`solve_lsi` given ``B^T B`` and ``B^T c`` instead of ``B`` and ``c``.
 
     Parameters
@@ -274,7 +279,7 @@ def solve_lsi_gram(gram, rhs, ridge, G, h, solver='nnls', dual_start=None, confi
         ``B^T B``.
     rhs : ndarray, shape (n,)
         ``B^T c``.
-    fallback : bool
+    fallback, retry_cold : bool
         ``'daqp'``: see :func:`solve_ldp_daqp`.
     factors : dict, optional
         ``ridge -> (R, d)``, filled and reused: the Cholesky factor and the shifted
@@ -302,7 +307,7 @@ def solve_lsi_gram(gram, rhs, ridge, G, h, solver='nnls', dual_start=None, confi
     h = h / scale
     if solver == 'daqp':
         z, duals, iterations = solve_ldp_daqp(G_z, h - G_z @ d, dual_start, confirm,
-                                              fallback=fallback)
+                                              fallback=fallback, retry_cold=retry_cold)
         if info is not None:
             info['iterations'] = iterations
         return linalg.solve_triangular(R, z + d), duals
@@ -326,6 +331,15 @@ def _fit_exact(blk, ridge, solver, dual_start, confirm):
     ``1e-6`` it solved every goal in about 2,200 (13-17 s), the fit's residual 0.7 %
     above. If DAQP still stalls, the ridge is raised tenfold (up to
     :data:`FIT_MAX_RELATIVE_RIDGE`) before NNLS decides.
+
+    A stalled attempt is not repeated at the same ridge (the next one starts from
+    scratch), and the goals of one fit share how far the ridge had to go
+    (``cache['escalation']``, one dict for all of them, set by the caller): the
+    ill-conditioning is the grid's and the basis', so on gen-11
+    waypoint 2 every goal of a fit stalled at every ridge, warm and cold (six DAQP runs
+    of 15-32 s each, then NNLS in about 10 s, per goal: 1,618 s for the waypoint
+    against 58-97 s for its neighbours). Now the first such goal makes three attempts
+    and the later ones one, at the largest ridge, before NNLS.
     """
     # B (twice the target cells by K) is far larger than its Gram matrix, and the same
     # fit term is solved again after cuts and margin resets: the Gram matrix and the
@@ -336,20 +350,28 @@ def _fit_exact(blk, ridge, solver, dual_start, confirm):
         cache['factors'] = {}
     gram, rhs = cache['gram']
     scale = float(np.trace(gram))
-    ridge = max(ridge, 1e-12, FIT_RELATIVE_RIDGE * scale)
+    escalation = cache.setdefault('escalation', {})
+    # tenfold steps above the least relative ridge, as far as earlier goals needed
+    steps = escalation.get('steps', 0) if solver == 'daqp' else 0
+    ridge = max(ridge, 1e-12, FIT_RELATIVE_RIDGE * 10.0 ** steps * scale)
     info = {'iterations': 0}
     stalled = 0
     while True:
-        last = solver != 'daqp' or ridge >= FIT_MAX_RELATIVE_RIDGE * scale
+        last = solver != 'daqp' or ridge >= FIT_MAX_RELATIVE_RIDGE * scale * (1 - 1e-9)
         try:
             y, extra = solve_lsi_gram(gram, rhs, ridge, blk.A, blk.b, solver=solver,
                                       dual_start=dual_start, confirm=confirm, info=info,
-                                      fallback=last, factors=cache['factors'])
+                                      fallback=last, factors=cache['factors'],
+                                      retry_cold=False)
             break
         except SolverStalledError as exc:
             stalled += exc.iterations
             ridge *= 10.0
+            steps += 1
+            # the start may be what stalled: the larger ridge starts from scratch
+            dual_start = None
     if solver == 'daqp':
+        escalation['steps'] = max(escalation.get('steps', 0), steps)
         return y, extra, stalled + info['iterations']
     return y, None, extra
 
