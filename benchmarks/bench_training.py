@@ -14,12 +14,15 @@ worst dense margin, so it says which part grows how.
 
 ``--profile PREFIX`` runs each site's waypoint under cProfile, writes the statistics to
 ``PREFIX_<size>.prof`` (for ``pstats`` or snakeviz) and prints the functions that took
-the most time. ``--dask N`` trains every waypoint of the largest site on a local Dask cluster of N
+the most time.
+
+``--dask N`` trains every waypoint of the largest site on a local Dask cluster of N
 single-threaded workers and prints the wall time beside the one-process sum.
 """
 
 import argparse
 import cProfile
+import functools
 import pstats
 import sys
 import tempfile
@@ -82,14 +85,10 @@ def time_one(ws, config, profile=None):
     ``profile``: a ``cProfile.Profile`` to run the training under (its overhead is in
     the seconds).
     """
+    run = train_waypoint if profile is None else functools.partial(profile.runcall,
+                                                                   train_waypoint)
     t0 = time.perf_counter()
-    if profile is not None:
-        profile.enable()
-    try:
-        _, _, info = train_waypoint(ws, ws.waypoint_ids[0], config, log=lambda m: None)
-    finally:
-        if profile is not None:
-            profile.disable()
+    _, _, info = run(ws, ws.waypoint_ids[0], config, log=lambda m: None)
     total = time.perf_counter() - t0
     initial = info['initial']['time_s']
     return info, initial, total
