@@ -353,7 +353,8 @@ def _fit_exact(blk, ridge, solver, dual_start, confirm):
     escalation = cache.setdefault('escalation', {})
     # tenfold steps above the least relative ridge, as far as earlier goals needed
     steps = escalation.get('steps', 0) if solver == 'daqp' else 0
-    ridge = max(ridge, 1e-12, FIT_RELATIVE_RIDGE * 10.0 ** steps * scale)
+    least = max(ridge, 1e-12, FIT_RELATIVE_RIDGE * scale)
+    ridge = least * 10.0 ** steps
     info = {'iterations': 0}
     stalled = 0
     while True:
@@ -366,8 +367,8 @@ def _fit_exact(blk, ridge, solver, dual_start, confirm):
             break
         except SolverStalledError as exc:
             stalled += exc.iterations
-            ridge *= 10.0
             steps += 1
+            ridge = least * 10.0 ** steps
             # the start may be what stalled: the larger ridge starts from scratch
             dual_start = None
     if solver == 'daqp':
