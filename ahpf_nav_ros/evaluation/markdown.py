@@ -169,7 +169,7 @@ def render_markdown(res, report_path=None):
     lines = [f'# Evaluation: {ws["name"]}', '',
              f'Generated {res["created"]} by `evaluate_policies` from the policy directory '
              f'trained {res.get("manifest_created")} (training method **{res["method"]}**: '
-             f'{res["method_note"]}; speed law **{res.get("speed_law", "paper")}**).', '']
+             f'{res["method_note"]}; speed law **{res["speed_law"]}**).', '']
     if res['paper_workspace']:
         lines += ['This is the paper\'s synthetic workspace (same waypoint ids, centres and '
                   'cost weights; the obstacles are our reconstruction of its Fig. 1), so the '
