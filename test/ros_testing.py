@@ -179,9 +179,17 @@ class RosHarness:
         return self.node.create_publisher(msg_type, topic, qos)
 
     def close(self):
-        """Stop the executor, join its thread, destroy the nodes, shut the context down."""
+        """Stop the executor, wait for its callbacks, destroy the nodes, shut down."""
         self.executor.shutdown()
         self._thread.join(timeout=WAIT_S)
+        # Jazzy's Executor.shutdown returns without waiting for the callbacks still running
+        # in a MultiThreadedExecutor's thread pool (its wait sits behind a test of the flag
+        # it has just set). A node destroyed under one makes the callback raise "cannot use
+        # Destroyable because destruction was requested", printed at exit as an exception
+        # never retrieved. The pool is a private attribute, hence getattr.
+        pool = getattr(self.executor, '_executor', None)
+        if pool is not None:
+            pool.shutdown(wait=True)
         for node in self._nodes:
             node.destroy_node()
         self.context.try_shutdown()
