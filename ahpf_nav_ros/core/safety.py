@@ -330,6 +330,14 @@ class SafetyConstraints:
         """Unit-norm safety rows ``A y >= b`` of one goal whose margin is ``margin``."""
         return self.sample.rows(goal, margin * self.row_scale)
 
+    def halve_base(self):
+        """Halve every goal's base margin and reset the margins to it.
+
+        All goals together: see :func:`solve_with_cuts`.
+        """
+        self.base *= 0.5
+        self.margins[:] = self.base
+
     def add_cuts(self, cuts):
         """Append cutting-plane points (a :class:`BoundarySample`)."""
         self.sample = self.sample.extend(cuts)
@@ -614,8 +622,7 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
             if lowering and j is not None:
                 # the base margin (with the cuts so far) is too much for goal j
                 halvings += 1
-                constraints.base *= 0.5
-                constraints.margins[:] = constraints.base
+                constraints.halve_base()
                 if getattr(exc, 'duals', None) is not None:
                     constraints.duals = exc.duals
                 if log:
@@ -659,8 +666,7 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
             # 0.0016), so further halvings only give the margin away.
             dipped = True
             halvings += 1
-            constraints.base *= 0.5
-            constraints.margins[:] = constraints.base
+            constraints.halve_base()
             W = None
             if log:
                 log(f'  the field dips to {worst:+.4f} m/s between the points: margins '
