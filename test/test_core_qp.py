@@ -3,6 +3,7 @@ on a real safety block of the paper workspace."""
 
 from dataclasses import replace
 
+import daqp
 import numpy as np
 import pytest
 
@@ -155,9 +156,10 @@ def stalling_problem(seed):
 
 @pytest.mark.parametrize('seed', [0, 5])
 def test_a_goal_daqp_stalls_on_counts_as_infeasible_only_when_asked(seed):
+    # seed 0: DAQP cycles; seed 5: it ends with an answer it flags inexact
     G, h = stalling_problem(seed)
     with pytest.raises(SolverStalledError):
-        solve_ldp_daqp(G, h, fallback=False)
+        solve_ldp_daqp(G, h, fallback=False, accept_inexact=False)
     rng = np.random.default_rng(seed)
     A, b = feasible_problem(rng, G.shape[1], 30)
     S = np.array([[1.0, 0.0], [1.0, 1.0]])
@@ -166,12 +168,71 @@ def test_a_goal_daqp_stalls_on_counts_as_infeasible_only_when_asked(seed):
     with pytest.raises(InfeasibleError) as info:
         solve_per_goal(blocks, S, solver='daqp', confirm=False, stalled_is_infeasible=True)
     assert info.value.stalled and info.value.goals == [0]
-    # otherwise NNLS decides: the rows are feasible, and each goal gets its exact field
+    # otherwise the rows are feasible and each goal gets its field: NNLS's where DAQP
+    # cycled, DAQP's own where its inexact answer meets the rows to round-off
     result = solve_per_goal(blocks, S, solver='daqp', confirm=False)
     Y = S @ result.W_free
-    for y, (G_j, h_j) in zip(Y, ((G, h), (A, b))):
-        y_ref, _ = solve_ldp(G_j, h_j)
-        np.testing.assert_allclose(y, y_ref, rtol=0, atol=1e-7 * max(1, np.linalg.norm(y_ref)))
+    y, _ = solve_ldp(A, b)
+    np.testing.assert_allclose(Y[1], y, rtol=0, atol=1e-7 * max(1, np.linalg.norm(y)))
+    if seed == 0:
+        y, _ = solve_ldp(G, h)
+    else:
+        y, _, _ = solve_ldp_daqp(G, h, fallback=False)
+        assert qp.within_round_off(G, h, y)
+    np.testing.assert_allclose(Y[0], y, rtol=0, atol=1e-7 * max(1, np.linalg.norm(y)))
+
+
+def kkt_residuals(G, h, x, duals):
+    """Relative residuals of the optimality conditions of ``min ||x||^2, G x >= h``.
+
+    ``duals`` are DAQP's multipliers (non-positive for these rows). Returns the
+    stationarity ``||x - G^T u|| / ||x||``, the most negative ``u``, the worst
+    complementarity ``|u_i (G x - h)_i| / ||x||^2`` and the worst row violation.
+    """
+    u = -duals
+    slack = G @ x - h
+    return (np.linalg.norm(x - G.T @ u) / np.linalg.norm(x), float(u.min()),
+            float(np.max(np.abs(u * slack))) / float(x @ x), float(-slack.min()))
+
+
+@pytest.mark.parametrize('seed', [19, 22, 59])
+def test_an_answer_daqp_flags_inexact_is_the_optimum_where_nnls_is_not(seed):
+    # on rows close to a few directions DAQP ends with exit flag 4 (optimal, found with
+    # the rounding level as its tolerance, a row violated by more than primal_tol): that
+    # answer meets the optimality conditions to round-off, while NNLS's, the fallback
+    # for stalls, violates the rows by 1e-6 to 4e-5 of its norm (up to 1.0)
+    G, h = stalling_problem(seed)
+    n = G.shape[1]
+    _, _, flag, _ = daqp.solve(np.eye(n), np.zeros(n), G, np.full(len(h), 1e30), h,
+                               np.zeros(len(h), dtype=np.int32), **qp.DAQP_SETTINGS)
+    assert flag == qp.DAQP_OPTIMAL_INEXACT
+    x, duals, _ = solve_ldp_daqp(G, h, fallback=False)
+    stationarity, least_dual, complementarity, violation = kkt_residuals(G, h, x, duals)
+    assert stationarity < 1e-9 and least_dual > -1e-12 and complementarity < 1e-9
+    assert qp.within_round_off(G, h, x)
+    x_nnls, _ = solve_ldp(G, h)
+    assert not qp.within_round_off(G, h, x_nnls)
+    assert violation < 1e-3 * float(np.max(h - G @ x_nnls))
+    with pytest.raises(SolverStalledError):
+        solve_ldp_daqp(G, h, fallback=False, accept_inexact=False)
+    # a row violated by more than round-off is not taken
+    worst = int(np.argmin(G @ x - h))
+    shifted = x - 10 * qp.INEXACT_TOLERANCE * np.linalg.norm(x) * G[worst]
+    assert not qp.within_round_off(G, h, shifted)
+
+
+@pytest.mark.parametrize('seed', [19, 22])
+def test_a_fit_daqp_answers_inexactly_keeps_its_least_ridge(seed):
+    # the fit ||y - c||^2 on those rows reduces to a least-distance programme on which
+    # DAQP ends inexact too: its answer is taken at once, so the ridge is not raised
+    G, h = stalling_problem(seed)
+    n = G.shape[1]
+    shared = {}
+    blk = GoalBlock(np.ones(1), G, h, np.eye(n), np.ones(n), 1.0, {'escalation': shared})
+    y, duals, iterations = _fit_exact(blk, 0.0, 'daqp', None, False)
+    assert shared == {'steps': 0}
+    assert iterations > 0 and duals.shape == (len(h),)
+    assert qp.within_round_off(G, h, y)
 
 
 def test_a_fit_on_collinear_columns_meets_its_rows_and_matches_nnls():

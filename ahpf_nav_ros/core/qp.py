@@ -39,7 +39,15 @@ from scipy.optimize import nnls
 DAQP_SETTINGS = {'primal_tol': 1e-10, 'dual_tol': 1e-14, 'eps_prox': 0.0,
                  'iter_limit': 200000}
 DAQP_OPTIMAL = 1
+DAQP_OPTIMAL_INEXACT = 4
 DAQP_INFEASIBLE = -1
+#: A DAQP answer flagged inexact (an optimum found after cycling, with the rounding level
+#: as the tolerance for adding rows, and a row violated by more than ``primal_tol``) is
+#: taken when no row is violated by more than this times ``max(1, ||x||)`` (the rows have
+#: unit norm). On the stalled fits of gen-11 waypoint 2 such answers violated rows by
+#: 1e-9 to 6e-9 (5e-12 of ``||x||``), as NNLS's did; on nearly parallel rows NNLS's
+#: violated them by 1e-6 to 4e-5 of their norm, up to 1.0 (``test_core_qp.py``).
+INEXACT_TOLERANCE = 1e-9
 #: Least ridge of a per-goal fit, relative to ``||B||_F^2`` (see :func:`_fit_exact`).
 FIT_RELATIVE_RIDGE = 1e-6
 #: The ridge a fit is retried with when DAQP stalls is raised tenfold up to this.
@@ -162,8 +170,26 @@ def solve_ldp(G, h):
     return -r[:-1] / r[-1], int(np.count_nonzero(u))
 
 
+def within_round_off(G, h, x):
+    """Whether ``x`` meets the unit rows ``G x >= h`` to :data:`INEXACT_TOLERANCE`.
+
+    Parameters
+    ----------
+    G : ndarray, shape (R, n)
+        Rows of unit norm.
+    h : ndarray, shape (R,)
+    x : ndarray, shape (n,)
+
+    Returns
+    -------
+    bool
+    """
+    worst = float(np.max(h - G @ x)) if len(h) else 0.0
+    return worst <= INEXACT_TOLERANCE * max(1.0, float(np.linalg.norm(x)))
+
+
 def solve_ldp_daqp(G, h, dual_start=None, confirm=True, fallback=True, iter_limit=None,
-                   retry_cold=True):
+                   retry_cold=True, accept_inexact=True):
     """``min ||x||^2  s.t.  G x >= h`` with DAQP, optionally warm-started.
 
     Parameters
@@ -184,6 +210,10 @@ def solve_ldp_daqp(G, h, dual_start=None, confirm=True, fallback=True, iter_limi
     retry_cold : bool
         When DAQP stalls from ``dual_start``, try again from scratch before giving up
         (a caller with a better next step, such as a larger ridge, says no).
+    accept_inexact : bool
+        Take an answer DAQP flags inexact if it meets the rows to round-off
+        (:func:`within_round_off`) instead of counting it as a stall. A caller that reads
+        a stall as the edge of feasibility says no.
 
     Returns
     -------
@@ -215,6 +245,8 @@ def solve_ldp_daqp(G, h, dual_start=None, confirm=True, fallback=True, iter_limi
         x, _, flag, info = daqp.solve(np.eye(n), np.zeros(n), G, np.full(len(h), 1e30), h,
                                       np.zeros(len(h), dtype=np.int32), **kwargs)
         iterations += int(info['iterations'])
+        if flag == DAQP_OPTIMAL_INEXACT and accept_inexact and within_round_off(G, h, x):
+            flag = DAQP_OPTIMAL
         if flag == DAQP_OPTIMAL:
             return np.asarray(x, dtype=float), np.asarray(info['lam'], dtype=float), \
                 iterations
@@ -339,7 +371,11 @@ def _fit_exact(blk, ridge, solver, dual_start, confirm):
     waypoint 2 every goal of a fit stalled at every ridge, warm and cold (six DAQP runs
     of 15-32 s each, then NNLS in about 10 s, per goal: 1,618 s for the waypoint
     against 58-97 s for its neighbours). Now the first such goal makes three attempts
-    and the later ones one, at the largest ridge, before NNLS.
+    and the later ones one, at the largest ridge, before NNLS. Those stalls were answers
+    DAQP flags inexact (exit flag 4) that met the rows to 6e-9 (5e-12 of ``||z||``), as
+    NNLS's answers did, with the same objective to seven digits: such an answer is now
+    taken at the ridge it was found at (:func:`within_round_off`), so the ridge only rises
+    for cycling and the iteration limit.
     """
     # B (twice the target cells by K) is far larger than its Gram matrix, and the same
     # fit term is solved again after cuts and margin resets: the Gram matrix and the
@@ -382,14 +418,15 @@ def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, con
     """One goal's QP exactly; returns ``(QpResult, duals or None)``.
 
     ``fallback``: see :func:`solve_ldp_daqp` (minimum-norm QPs; a stalled fit is retried
-    with a larger ridge instead, :func:`_fit_exact`).
+    with a larger ridge instead, :func:`_fit_exact`). Without it an answer DAQP flags
+    inexact counts as a stall too: the caller reads a stall as the edge of feasibility.
     """
     t0 = time.perf_counter()
     duals = None
     if min_norm or blk.B is None:
         if solver == 'daqp':
             y, duals, iterations = solve_ldp_daqp(blk.A, blk.b, dual_start, confirm,
-                                                  fallback=fallback)
+                                                  fallback=fallback, accept_inexact=fallback)
         else:
             y, iterations = solve_ldp(blk.A, blk.b)
     else:
