@@ -155,7 +155,7 @@ def stalling_problem(seed):
 
 
 @pytest.mark.parametrize('seed', [0, 5])
-def test_a_goal_daqp_stalls_on_counts_as_infeasible_only_when_asked(seed):
+def test_a_goal_daqp_stalls_on_counts_as_infeasible_only_when_asked(seed, monkeypatch):
     # seed 0: DAQP cycles; seed 5: it ends with an answer it flags inexact
     G, h = stalling_problem(seed)
     with pytest.raises(SolverStalledError):
@@ -168,6 +168,25 @@ def test_a_goal_daqp_stalls_on_counts_as_infeasible_only_when_asked(seed):
     with pytest.raises(InfeasibleError) as info:
         solve_per_goal(blocks, S, solver='daqp', confirm=False, stalled_is_infeasible=True)
     assert info.value.stalled and info.value.goals == [0]
+    # from a warm start (the multipliers DAQP stalled with) it stalls again, and is not
+    # tried from scratch: the verdict would be the same. One warm call per goal (the
+    # second goal starts from the first one's start; counted, the solver is real)
+    n = G.shape[1]
+    _, _, _, stalled = daqp.solve(np.eye(n), np.zeros(n), G, np.full(len(h), 1e30), h,
+                                  np.zeros(len(h), dtype=np.int32), **qp.DAQP_SETTINGS)
+    calls = []
+    real_solve = daqp.solve
+
+    def counted(*args, **kwargs):
+        calls.append('dual_start' in kwargs)
+        return real_solve(*args, **kwargs)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(daqp, 'solve', counted)
+        with pytest.raises(InfeasibleError) as info:
+            solve_per_goal(blocks, S, solver='daqp', confirm=False, duals=[stalled['lam']],
+                           stalled_is_infeasible=True)
+    assert info.value.stalled and calls == [True, True]
     # otherwise the rows are feasible and each goal gets its field: NNLS's where DAQP
     # cycled, DAQP's own where its inexact answer meets the rows to round-off
     result = solve_per_goal(blocks, S, solver='daqp', confirm=False)

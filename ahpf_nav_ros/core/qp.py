@@ -418,15 +418,19 @@ def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, con
     """One goal's QP exactly; returns ``(QpResult, duals or None)``.
 
     ``fallback``: see :func:`solve_ldp_daqp` (minimum-norm QPs; a stalled fit is retried
-    with a larger ridge instead, :func:`_fit_exact`). Without it an answer DAQP flags
-    inexact counts as a stall too: the caller reads a stall as the edge of feasibility.
+    with a larger ridge instead, :func:`_fit_exact`). Without it the caller reads a stall
+    as the edge of feasibility: an answer DAQP flags inexact counts as one too, and a
+    stall from ``dual_start`` is not tried again from scratch (on the depot's waypoint 6
+    both goals that cycled warm cycled again cold: 1,204 and 1,350 s more for the same
+    verdict).
     """
     t0 = time.perf_counter()
     duals = None
     if min_norm or blk.B is None:
         if solver == 'daqp':
             y, duals, iterations = solve_ldp_daqp(blk.A, blk.b, dual_start, confirm,
-                                                  fallback=fallback, accept_inexact=fallback)
+                                                  fallback=fallback, accept_inexact=fallback,
+                                                  retry_cold=fallback)
         else:
             y, iterations = solve_ldp(blk.A, blk.b)
     else:
