@@ -186,10 +186,14 @@ class RosHarness:
         # in a MultiThreadedExecutor's thread pool (its wait sits behind a test of the flag
         # it has just set). A node destroyed under one makes the callback raise "cannot use
         # Destroyable because destruction was requested", printed at exit as an exception
-        # never retrieved. The pool is a private attribute, hence getattr.
+        # never retrieved. The pool is a private attribute, hence getattr; the wait is
+        # bounded like every wait here, so a callback that never returns cannot hang CI.
         pool = getattr(self.executor, '_executor', None)
         if pool is not None:
-            pool.shutdown(wait=True)
+            waiter = threading.Thread(target=pool.shutdown, kwargs={'wait': True},
+                                      daemon=True)
+            waiter.start()
+            waiter.join(timeout=WAIT_S)
         for node in self._nodes:
             node.destroy_node()
         self.context.try_shutdown()
