@@ -154,6 +154,14 @@ def stalling_problem(seed):
     return G, G @ x0 - 10 ** rng.uniform(-12, -2) * rng.uniform(0, 1, m)
 
 
+def raw_daqp(G, h):
+    """DAQP itself on ``min ||x||^2, G x >= h`` at the trainer's settings: flag and info."""
+    n = G.shape[1]
+    _, _, flag, info = daqp.solve(np.eye(n), np.zeros(n), G, np.full(len(h), 1e30), h,
+                                  np.zeros(len(h), dtype=np.int32), **qp.DAQP_SETTINGS)
+    return flag, info
+
+
 @pytest.mark.parametrize('seed', [0, 5])
 def test_a_goal_daqp_stalls_on_counts_as_infeasible_only_when_asked(seed, monkeypatch):
     # seed 0: DAQP cycles; seed 5: it ends with an answer it flags inexact
@@ -171,9 +179,7 @@ def test_a_goal_daqp_stalls_on_counts_as_infeasible_only_when_asked(seed, monkey
     # from a warm start (the multipliers DAQP stalled with) it stalls again, and is not
     # tried from scratch: the verdict would be the same. One warm call per goal (the
     # second goal starts from the first one's start; counted, the solver is real)
-    n = G.shape[1]
-    _, _, _, stalled = daqp.solve(np.eye(n), np.zeros(n), G, np.full(len(h), 1e30), h,
-                                  np.zeros(len(h), dtype=np.int32), **qp.DAQP_SETTINGS)
+    _, stalled = raw_daqp(G, h)
     calls = []
     real_solve = daqp.solve
 
@@ -221,9 +227,7 @@ def test_an_answer_daqp_flags_inexact_is_the_optimum_where_nnls_is_not(seed):
     # answer meets the optimality conditions to round-off, while NNLS's, the fallback
     # for stalls, violates the rows by 1e-6 to 4e-5 of its norm (up to 1.0)
     G, h = stalling_problem(seed)
-    n = G.shape[1]
-    _, _, flag, _ = daqp.solve(np.eye(n), np.zeros(n), G, np.full(len(h), 1e30), h,
-                               np.zeros(len(h), dtype=np.int32), **qp.DAQP_SETTINGS)
+    flag, _ = raw_daqp(G, h)
     assert flag == qp.DAQP_OPTIMAL_INEXACT
     x, duals, _ = solve_ldp_daqp(G, h, fallback=False)
     stationarity, least_dual, complementarity, violation = kkt_residuals(G, h, x, duals)
