@@ -184,16 +184,23 @@ class RosHarness:
         self._thread.join(timeout=WAIT_S)
         # Jazzy's Executor.shutdown returns without waiting for the callbacks still running
         # in a MultiThreadedExecutor's thread pool (its wait sits behind a test of the flag
-        # it has just set). A node destroyed under one makes the callback raise "cannot use
-        # Destroyable because destruction was requested", printed at exit as an exception
-        # never retrieved. The pool is a private attribute, hence getattr; the wait is
-        # bounded like every wait here, so a callback that never returns cannot hang CI.
+        # it has just set), and destroys the executor's guard condition. A node destroyed
+        # under such a callback, or the guard it triggers when it ends, raises "cannot use
+        # Destroyable because destruction was requested" in its task, printed at exit as
+        # an exception never retrieved. So the pool is waited for (bounded like every wait
+        # here, so a callback that never returns cannot hang CI), and the late tasks'
+        # exceptions are fetched: that one is the shutdown's, any other is the test's. The
+        # pool and the tasks are private attributes, hence getattr.
         pool = getattr(self.executor, '_executor', None)
         if pool is not None:
             waiter = threading.Thread(target=pool.shutdown, kwargs={'wait': True},
                                       daemon=True)
             waiter.start()
             waiter.join(timeout=WAIT_S)
+        for task in list(getattr(self.executor, '_futures', ())):
+            error = task.exception() if task.done() else None
+            if error is not None and 'destruction was requested' not in str(error):
+                raise error
         for node in self._nodes:
             node.destroy_node()
         self.context.try_shutdown()
