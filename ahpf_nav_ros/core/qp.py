@@ -390,10 +390,10 @@ def _fit_exact(blk, ridge, solver, dual_start, confirm):
     # tenfold steps above the least relative ridge, as far as earlier goals needed
     steps = escalation.get('steps', 0) if solver == 'daqp' else 0
     least = max(ridge, 1e-12, FIT_RELATIVE_RIDGE * scale)
-    ridge = least * 10.0 ** steps
     info = {'iterations': 0}
     stalled = 0
     while True:
+        ridge = least * 10.0 ** steps
         last = solver != 'daqp' or ridge >= FIT_MAX_RELATIVE_RIDGE * scale * (1 - 1e-9)
         try:
             y, extra = solve_lsi_gram(gram, rhs, ridge, blk.A, blk.b, solver=solver,
@@ -404,11 +404,11 @@ def _fit_exact(blk, ridge, solver, dual_start, confirm):
         except SolverStalledError as exc:
             stalled += exc.iterations
             steps += 1
-            ridge = least * 10.0 ** steps
             # the start may be what stalled: the larger ridge starts from scratch
             dual_start = None
     if solver == 'daqp':
-        escalation['steps'] = max(escalation.get('steps', 0), steps)
+        # steps started at the shared count and only grew
+        escalation['steps'] = steps
         return y, extra, stalled + info['iterations']
     return y, None, extra
 
