@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from ahpf_nav_ros.core.optimise import (FreeGrid, _Context, _cyclic_projection,
-                                        first_fit_starts, optimise_policy, step_floor)
+                                        first_fit_starts, no_progress, optimise_policy,
+                                        step_floor)
 from ahpf_nav_ros.core.rollout import rollout_policy
 from ahpf_nav_ros.core.safety import dense_check, solve_safe
 
@@ -75,6 +76,31 @@ def test_same_seed_same_policy(optimised, paper_workspace, paper_basis, paper_in
                                paper_workspace.waypoint(4), config, seed=3,
                                log=lambda m: None, constraints=info['constraints'])
     np.testing.assert_array_equal(again.W, policy.W)
+
+
+def test_no_progress_needs_two_rounds_in_a_row_that_gain_too_little():
+    # gen-11 waypoint 2's costs: a round that loses, then one that gains 14 %
+    assert not no_progress([21.3, 25.5], 0.01)
+    assert not no_progress([21.3, 25.5, 18.4], 0.01)
+    # 0.5 % and 0.4 % below the best: progress at 0.001, none at 0.01
+    costs = [100.0, 99.5, 99.1]
+    assert no_progress(costs, 0.01)
+    assert not no_progress(costs, 0.001)
+    # the count restarts after a round that gains enough
+    assert not no_progress([100.0, 101.0, 90.0, 89.5], 0.01)
+    assert no_progress([100.0, 101.0, 90.0, 89.5, 90.2], 0.01)
+
+
+def test_policy_iteration_stops_when_rounds_gain_too_little(paper_workspace, paper_config,
+                                                            paper_basis, paper_initial):
+    panels, _ = paper_basis
+    # no round of waypoint 4 halves its cost, so every round counts as no progress
+    config = replace(paper_config, **dict(SMALL, iterations=6, convergence_tolerance=0.5))
+    initial, info = paper_initial[4]
+    _, opt = optimise_policy(paper_workspace, initial, panels, paper_workspace.waypoint(4),
+                             config, seed=3, log=lambda m: None,
+                             constraints=info['constraints'])
+    assert [h['label'] for h in opt['history']] == ['initial', 'qp', 'qp']
 
 
 def test_pgd_step_runs_and_stays_safe(paper_workspace, paper_config, paper_basis,

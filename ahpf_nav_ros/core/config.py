@@ -139,7 +139,12 @@ class TrainingConfig:
         (cost/V* into each waypoint 1.19/2.71/2.54/1.32 vs 1.18/2.75/2.50/1.31) and
         min_norm trains ~20 % faster, so it is the default.
     iterations : int
-        Policy-iteration rounds (each is one evaluation and one improvement).
+        Policy-iteration rounds at most (each is one evaluation and one improvement).
+    convergence_tolerance : float
+        Relative gain of the evaluated mean cost over the best so far below which a round
+        counts as no progress; two such rounds in a row stop policy iteration early
+        (0.01: on 65 waypoints of 12 suite maps it ran 18 % fewer rounds than 0.001 for a
+        best cost 0.04 % higher on average, docs/performance.md).
     damping : float
         ``eta`` in ``W <- (1 - eta) W + eta W_new``.
     speed_cap : float
@@ -198,6 +203,7 @@ class TrainingConfig:
     method: str = 'qp'
     warm_start: str = 'min_norm'
     iterations: int = 6
+    convergence_tolerance: float = 0.01
     damping: float = 0.5
     speed_cap: float = 3.0
     grid_spacing: float = 0.1
@@ -270,6 +276,8 @@ class TrainingConfig:
         for name in ('rbf_overlap', 'pgd_rho'):
             if not 0 < getattr(self, name) < 1:
                 raise WorkspaceError(f'{key}.{name}', 'must lie in (0, 1)')
+        if not 0 <= self.convergence_tolerance < 1:
+            raise WorkspaceError(f'{key}.convergence_tolerance', 'must lie in [0, 1)')
         if not 0 < self.damping <= 1:
             raise WorkspaceError(f'{key}.damping', 'must lie in (0, 1]')
         if not 0 <= self.safety_end_inset < 0.5:

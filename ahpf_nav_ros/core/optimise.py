@@ -27,7 +27,8 @@ each candidate judged by the same rollout estimate as the iterations; the best s
 starts them.
 
 Convergence: stop after ``iterations`` rounds, or earlier when the evaluated mean cost
-improved by less than 0.1 % over the best for two rounds in a row.
+improved by less than ``convergence_tolerance`` (1 %) over the best for
+``STALE_ROUNDS`` (two) rounds in a row (:func:`no_progress`).
 """
 
 import time
@@ -399,6 +400,33 @@ class _Context:
         return targets, valid
 
 
+STALE_ROUNDS = 2
+
+
+def no_progress(costs, tolerance, rounds=STALE_ROUNDS):
+    """Whether the last ``rounds`` rounds each failed to beat the best before them.
+
+    Parameters
+    ----------
+    costs : sequence of float
+        Evaluated mean costs, the starting policy's first, then one per round.
+    tolerance : float
+        Relative gain over the best so far that counts as progress.
+    rounds : int
+
+    Returns
+    -------
+    bool
+        True when each of the last ``rounds`` costs is at least ``(1 - tolerance)``
+        times the lowest cost before it. A round may lose: the best policy is kept, and
+        a later round that gains more than ``tolerance`` over it resets the count.
+    """
+    if len(costs) <= rounds:
+        return False
+    return all(costs[i] >= (1 - tolerance) * min(costs[:i])
+               for i in range(len(costs) - rounds, len(costs)))
+
+
 def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=print,
                     constraints=None, dense=None, progress=None):
     """Optimise one waypoint's policy by policy iteration.
@@ -462,7 +490,7 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
         if cost < best_cost:
             best, best_cost, res, goals_per = candidate, cost, res_c, goals_c
             current = candidate
-    stale = 0
+    costs = [best_cost]
     for it in range(1, config.iterations + 1):
         with ctx.timed('targets_s'):
             targets, valid = ctx.targets_from_rollouts(res, goals_per)
@@ -486,11 +514,10 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
         if progress:
             progress(it + (config.warm_start == 'eikonal'), f'round {it}: mean cost {cost:.3f}')
         current, res, goals_per = candidate, res_c, goals_c
-        # the best evaluated policy is kept; only gains above 0.1 % count as progress
-        stale = 0 if cost < best_cost * (1 - 1e-3) else stale + 1
+        costs.append(cost)
         if cost < best_cost:
             best, best_cost = candidate, cost
-        if stale >= 2:
+        if no_progress(costs, config.convergence_tolerance):
             break
     info = {'history': history, 'best_mean_cost': best_cost,
             'initial_mean_cost': history[0]['mean_cost'], 'method': config.method,
