@@ -207,6 +207,44 @@ def test_a_goal_daqp_stalls_on_counts_as_infeasible_only_when_asked(seed, monkey
     np.testing.assert_allclose(Y[0], y, rtol=0, atol=1e-7 * max(1, np.linalg.norm(y)))
 
 
+def test_each_goal_solved_reports_its_outcome_time_and_iterations():
+    rng = np.random.default_rng(3)
+    A, b = feasible_problem(rng, 6, 30)
+    # x_0 >= 1 and -x_0 >= 0: no x meets both
+    G = np.zeros((2, 6))
+    G[0, 0], G[1, 0] = 1.0, -1.0
+    h = np.array([1.0, 0.0])
+    S = np.eye(3)
+    blocks = [GoalBlock(S[0], A, b), GoalBlock(S[1], G, h), GoalBlock(S[2], A, b)]
+    seen = []
+
+    def on_goal(*args):
+        seen.append(args)
+
+    with pytest.raises(InfeasibleError):
+        solve_per_goal(blocks, S, solver='daqp', confirm=False, on_goal=on_goal)
+    assert [(j, outcome) for j, outcome, _, _ in seen] == [
+        (0, 'solved'), (1, 'infeasible'), (2, 'solved')]
+    assert all(seconds >= 0 for _, _, seconds, _ in seen)
+    assert seen[0][3] > 0 and seen[1][3] is None
+    # a stall read as infeasible says so; a goal taken from the memo is not reported
+    stalling, h_s = stalling_problem(0)
+    A, b = feasible_problem(rng, stalling.shape[1], 30)
+    seen.clear()
+    memo, keys = {}, ['a', 'b']
+    # the stalling goal first, so that DAQP meets it from a cold start
+    stalled = [GoalBlock(S[0, :2], stalling, h_s), GoalBlock(S[1, :2], A, b)]
+    with pytest.raises(InfeasibleError):
+        solve_per_goal(stalled, S[:2, :2], solver='daqp', confirm=False, memo=memo,
+                       keys=keys, stalled_is_infeasible=True, on_goal=on_goal)
+    assert [(j, outcome) for j, outcome, _, _ in seen] == [(0, 'stalled'), (1, 'solved')]
+    seen.clear()
+    with pytest.raises(InfeasibleError):
+        solve_per_goal(stalled, S[:2, :2], solver='daqp', confirm=False, memo=memo,
+                       keys=keys, stalled_is_infeasible=True, on_goal=on_goal)
+    assert [(j, outcome) for j, outcome, _, _ in seen] == [(0, 'stalled')]
+
+
 def kkt_residuals(G, h, x, duals):
     """Relative residuals of the optimality conditions of ``min ||x||^2, G x >= h``.
 

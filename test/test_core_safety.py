@@ -206,6 +206,32 @@ def test_margin_backoff_halves_every_goal_to_the_largest_feasible_level(paper_wo
     assert infeasible >= 1
 
 
+def test_goals_slower_than_the_threshold_are_logged_one_by_one(
+        paper_workspace, paper_config, paper_basis, monkeypatch):
+    """On 2,000-panel maps one goal can take ten minutes: each slow goal gets a line."""
+    from ahpf_nav_ros.core import safety
+
+    panels, basis = paper_basis
+    wp = paper_workspace.waypoint(1)
+    quiet = []
+    safety.initial_policy(basis, panels, wp, paper_config, log=quiet.append)
+    # the paper map's goals take milliseconds: none passes the default 30 s
+    assert not any(', goal ' in line for line in quiet)
+    monkeypatch.setattr(safety, 'SLOW_GOAL_S', 0.0)
+    lines = []
+    policy, _ = safety.initial_policy(basis, panels, wp, paper_config, log=lines.append)
+    first = [line for line in lines if line.startswith('  QP 0, goal ')]
+    goals = policy.features.centers
+    assert len(first) == len(goals)
+    for k, line in enumerate(first):
+        assert line.startswith(f'  QP 0, goal {k + 1} of {len(goals)} at '
+                               f'({goals[k][0]:.2f}, {goals[k][1]:.2f}): solved in ')
+        assert line.endswith(' iterations)')
+    # and each goal's line comes before the QP's own
+    assert lines.index(first[-1]) < next(i for i, line in enumerate(lines)
+                                         if line.startswith('  QP 0: '))
+
+
 def test_a_margin_above_the_flux_bound_is_reported_as_the_maps_limit(paper_workspace,
                                                                      paper_config,
                                                                      paper_basis):

@@ -443,7 +443,8 @@ def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, con
 
 def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
                    solver='daqp', duals=None, confirm=True, memo=None, keys=None,
-                   stop_at_first=False, stalled_is_infeasible=False, **kwargs):
+                   stop_at_first=False, stalled_is_infeasible=False, on_goal=None,
+                   **kwargs):
     """Solve the policy QP goal by goal, then ``W = pinv(S) Y``.
 
     With no more goals than features (``M <= F``) and ``S`` of full row rank, every
@@ -484,6 +485,12 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
         iterations, or ends inexact) counts as infeasible (``stalled`` set on the
         error) instead of going to NNLS. For a caller that lowers the margin then: such
         a goal is at the edge of feasibility, where the minimum-norm field is huge.
+    on_goal : callable, optional
+        ``'daqp'`` / ``'nnls'``: ``on_goal(j, outcome, seconds, iterations)`` after each
+        goal solved here (not one taken from ``memo``), with ``outcome`` ``'solved'``,
+        ``'infeasible'`` or ``'stalled'``, the goal's wall time in seconds and its
+        solver iterations (None unless solved). For progress reports on large maps,
+        where one goal can take many minutes.
     **kwargs
         Passed to :func:`solve_policy_qp`.
 
@@ -517,6 +524,7 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
             start = duals[j] if duals is not None and j < len(duals) else None
             if start is None and new_duals:
                 start = new_duals[-1]
+            t_goal = time.perf_counter()
             try:
                 try:
                     res, dual = _solve_block_exact(blk, ridge, min_norm, solver, start,
@@ -526,6 +534,9 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
                     exc.stalled = True
                     raise exc from None
             except InfeasibleError as exc:
+                if on_goal is not None:
+                    on_goal(j, 'stalled' if getattr(exc, 'stalled', False) else 'infeasible',
+                            time.perf_counter() - t_goal, None)
                 failed.append(j)
                 first_error = first_error or exc
                 rows.append(None)
@@ -534,6 +545,8 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
                     break
                 continue
             new_duals.append(dual)
+            if on_goal is not None:
+                on_goal(j, 'solved', time.perf_counter() - t_goal, int(res.iterations))
             if memo is not None and keys is not None:
                 memo[j] = (keys[j], res.W_free[0], dual)
         else:

@@ -29,6 +29,8 @@ EDGE_DIP_RATIO = 10.0
 #: A cutting round with raised margins whose dense dip is this many times the previous
 #: round's is solved again at the base margins (see :func:`solve_with_cuts`).
 SWING_RATIO = 2.0
+#: Goals of the initial policy's QPs slower than this are logged one by one, s.
+SLOW_GOAL_S = 30.0
 
 
 def constraint_fractions(count, inset=0.02):
@@ -461,7 +463,7 @@ def conflict_points(sample, certificate, count=8):
 
 def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=None,
                solver='daqp', margins=None, confirm=True, stop_at_first=False,
-               stalled_is_infeasible=False):
+               stalled_is_infeasible=False, on_goal=None):
     """Solve a policy QP whose fields are safe at every (goal, constraint point) pair.
 
     Per goal when there are no more goals than goal features (the usual case: the
@@ -491,6 +493,8 @@ def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=Non
     stalled_is_infeasible : bool
         Per-goal split: a goal DAQP stalls on counts as infeasible (see
         :func:`.solve_per_goal`).
+    on_goal : callable, optional
+        Per-goal split: called after each goal (see :func:`.solve_per_goal`).
 
     Returns
     -------
@@ -518,8 +522,44 @@ def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=Non
                               duals=constraints.duals, confirm=confirm,
                               memo=constraints.memo, keys=keys,
                               stop_at_first=stop_at_first,
-                              stalled_is_infeasible=stalled_is_infeasible, **kwargs)
+                              stalled_is_infeasible=stalled_is_infeasible,
+                              on_goal=on_goal, **kwargs)
     return solve_policy_qp(blocks, ridge=ridge, min_norm=fit is None, warm_start=warm_start)
+
+
+def slow_goal_log(log, round_index, goals, slow_s=None):
+    """An ``on_goal`` callback that logs every goal slower than ``slow_s`` seconds.
+
+    On 2,000-panel maps one goal of the initial policy can take ten minutes or more
+    and its QP nine such goals, so the QP's own line would leave a long silence.
+
+    Parameters
+    ----------
+    log : callable or None
+    round_index : int
+        The cutting-plane round, for the message.
+    goals : ndarray, shape (M, 2)
+        The training goals, metres.
+    slow_s : float, optional
+        Seconds (default :data:`SLOW_GOAL_S`).
+
+    Returns
+    -------
+    callable or None
+        None when ``log`` is None.
+    """
+    if log is None:
+        return None
+    slow_s = SLOW_GOAL_S if slow_s is None else slow_s
+
+    def on_goal(j, outcome, seconds, iterations):
+        if seconds < slow_s:
+            return
+        done = f'solved in {seconds:.1f} s ({iterations:,} iterations)' \
+            if outcome == 'solved' else f'{outcome} after {seconds:.1f} s'
+        log(f'  QP {round_index}, goal {j + 1} of {len(goals)} at '
+            f'({goals[j][0]:.2f}, {goals[j][1]:.2f}): {done}')
+    return on_goal
 
 
 def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=None,
@@ -611,7 +651,8 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
                                 warm_start=W if W is not None else warm_start,
                                 solver=config.qp_solver, confirm=False,
                                 stop_at_first=lowering or W is not None,
-                                stalled_is_infeasible=lowering or raised)
+                                stalled_is_infeasible=lowering or raised,
+                                on_goal=slow_goal_log(log, round_index, goals))
         except InfeasibleError as exc:
             j = getattr(exc, 'goal', None)
             if raised:
