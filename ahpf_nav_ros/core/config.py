@@ -143,7 +143,7 @@ class TrainingConfig:
     convergence_tolerance : float
         Relative gain of the evaluated mean cost over the best so far below which a round
         counts as no progress; two such rounds in a row stop policy iteration early
-        (0.01: on 65 waypoints of 12 suite maps it ran 18 % fewer rounds than 0.001 for a
+        (0.01: on 69 waypoints of 13 suite maps it ran 18 % fewer rounds than 0.001 for a
         best cost 0.04 % higher on average, docs/performance.md).
     damping : float
         ``eta`` in ``W <- (1 - eta) W + eta W_new``.
