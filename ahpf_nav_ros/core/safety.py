@@ -527,8 +527,8 @@ def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=Non
     return solve_policy_qp(blocks, ridge=ridge, min_norm=fit is None, warm_start=warm_start)
 
 
-def slow_goal_log(log, round_index, goals, slow_s=None):
-    """An ``on_goal`` callback that logs every goal slower than ``slow_s`` seconds.
+def slow_goal_log(log, round_index, goals):
+    """An ``on_goal`` callback that logs every goal slower than :data:`SLOW_GOAL_S`.
 
     On 2,000-panel maps one goal of the initial policy can take ten minutes or more
     and its QP nine such goals, so the QP's own line would leave a long silence.
@@ -540,8 +540,6 @@ def slow_goal_log(log, round_index, goals, slow_s=None):
         The cutting-plane round, for the message.
     goals : ndarray, shape (M, 2)
         The training goals, metres.
-    slow_s : float, optional
-        Seconds (default :data:`SLOW_GOAL_S`).
 
     Returns
     -------
@@ -550,10 +548,9 @@ def slow_goal_log(log, round_index, goals, slow_s=None):
     """
     if log is None:
         return None
-    slow_s = SLOW_GOAL_S if slow_s is None else slow_s
 
     def on_goal(j, outcome, seconds, iterations):
-        if seconds < slow_s:
+        if seconds < SLOW_GOAL_S:
             return
         done = f'solved in {seconds:.1f} s ({iterations:,} iterations)' \
             if outcome == 'solved' else f'{outcome} after {seconds:.1f} s'
