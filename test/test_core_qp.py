@@ -196,14 +196,6 @@ def test_a_goal_daqp_stalls_on_counts_as_infeasible_only_when_asked(seed, monkey
     # otherwise the rows are feasible and each goal gets its field: NNLS's where DAQP
     # cycled, DAQP's own where its inexact answer meets the rows to round-off
     result = solve_per_goal(blocks, S, solver='daqp', confirm=False)
-    # ... and so when asked only for the other goal (a per-goal flag)
-    per_goal = solve_per_goal(blocks, S, solver='daqp', confirm=False,
-                              stalled_is_infeasible=[False, True])
-    np.testing.assert_array_equal(per_goal.W_free, result.W_free)
-    with pytest.raises(InfeasibleError) as info:
-        solve_per_goal(blocks, S, solver='daqp', confirm=False,
-                       stalled_is_infeasible=np.array([True, False]))
-    assert info.value.stalled and info.value.goals == [0]
     Y = S @ result.W_free
     y, _ = solve_ldp(A, b)
     np.testing.assert_allclose(Y[1], y, rtol=0, atol=1e-7 * max(1, np.linalg.norm(y)))

@@ -271,46 +271,6 @@ def test_margins_raised_by_an_earlier_solve_fall_back_to_the_base_ones(
     np.testing.assert_array_equal(constraints.margins, constraints.base)
 
 
-def test_only_the_goal_whose_raised_margin_fails_goes_back_and_is_solved_again(
-        paper_workspace, paper_config, paper_basis, paper_initial, monkeypatch):
-    """The goals are separate QPs: one goal raised too far costs one more solve of that
-    goal, and the others keep the margins they were solved at."""
-    from ahpf_nav_ros.core import safety
-
-    panels, basis = paper_basis
-    policy, info = paper_initial[2]
-    constraints = info['constraints'].copy()
-    base = constraints.base.copy()
-    raised = 1.5 * base                  # 0.15 m/s: feasible for every goal
-    raised[3] = 12.0 * base[3]           # 1.2 m/s: infeasible (test above)
-    constraints.margins = raised.copy()
-    monkeypatch.setattr(safety, 'SLOW_GOAL_S', 0.0)   # a line per goal solved
-    lines = []
-    W, rounds = safety.solve_with_cuts(policy, paper_workspace.waypoint(2), paper_config,
-                                       constraints,
-                                       safety.dense_sample(basis, panels, paper_config),
-                                       log=lines.append, max_rounds=0)
-    expected = raised.copy()
-    expected[3] = base[3]
-    np.testing.assert_allclose(constraints.margins, expected)
-    m = len(base)
-    per_goal = [line for line in lines if line.startswith('  QP 0, goal ') and ' at (' in line]
-    tried = [line.split(' at (')[0] for line in per_goal]
-    solved = [line.split(' at (')[0] for line in per_goal if ': solved in ' in line]
-    # every goal solved once; goal 4 also tried once at 1.2 m/s
-    assert sorted(solved) == sorted(f'  QP 0, goal {k + 1} of {m}' for k in range(m))
-    assert len(tried) == m + 1
-    assert f'  QP 0, goal 4 of {m}: infeasible at its raised margin, back to its base ' \
-        f'margin {base[3]:.4f} m/s' in lines
-    # the field meets each goal's rows at the margin it was solved at
-    goals = policy.features.centers
-    Y = policy.features(goals) @ W
-    for k, g in enumerate(goals):
-        A, b = constraints.rows(g, expected[k])
-        assert np.min(A @ Y[k] - b) > -1e-6
-    assert np.all(np.isfinite(W)) and len(rounds) == 1
-
-
 class ScriptedDense:
     """The real dense sample, whose worst inward speed in check ``i`` is set to
     ``script[i]`` (m/s; None leaves the check as computed).

@@ -480,12 +480,11 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
         Raise at the first infeasible goal instead of trying every goal (a caller that
         will lower every margin anyway needs no more; each infeasible verdict costs
         about a full solve).
-    stalled_is_infeasible : bool or array_like of bool, shape (M,)
+    stalled_is_infeasible : bool
         ``'daqp'``, minimum norm: a goal on which DAQP stalls (cycles, runs out of
         iterations, or ends inexact) counts as infeasible (``stalled`` set on the
         error) instead of going to NNLS. For a caller that lowers the margin then: such
         a goal is at the edge of feasibility, where the minimum-norm field is huge.
-        Per goal when an array (a caller that lowers only some goals' margins).
     on_goal : callable, optional
         ``'daqp'`` / ``'nnls'``: ``on_goal(j, outcome, seconds, iterations)`` after each
         goal solved here (not one taken from ``memo``), with ``outcome`` ``'solved'``,
@@ -515,7 +514,6 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
     worst = np.inf
     statuses = set()
     new_duals = []
-    stall_fails = np.broadcast_to(np.asarray(stalled_is_infeasible, dtype=bool), len(blocks))
     for j, blk in enumerate(blocks):
         if solver in ('nnls', 'daqp'):
             if memo is not None and keys is not None and j in memo and memo[j][0] == keys[j]:
@@ -530,7 +528,7 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
             try:
                 try:
                     res, dual = _solve_block_exact(blk, ridge, min_norm, solver, start,
-                                                   confirm, fallback=not stall_fails[j])
+                                                   confirm, fallback=not stalled_is_infeasible)
                 except SolverStalledError as stalled:
                     exc = InfeasibleError(f'goal {j}: {stalled}')
                     exc.stalled = True

@@ -490,9 +490,9 @@ def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=Non
         Have an infeasibility confirmed and certified by NNLS (see :mod:`.qp`).
     stop_at_first : bool
         Per-goal split: raise at the first infeasible goal (see :func:`.solve_per_goal`).
-    stalled_is_infeasible : bool or array_like of bool, shape (M,)
+    stalled_is_infeasible : bool
         Per-goal split: a goal DAQP stalls on counts as infeasible (see
-        :func:`.solve_per_goal`); per goal when an array.
+        :func:`.solve_per_goal`).
     on_goal : callable, optional
         Per-goal split: called after each goal (see :func:`.solve_per_goal`).
 
@@ -569,9 +569,8 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
     finds them join the constraints, and the margin of a training goal whose
     neighbouring goals fall short is raised by half the shortfall (the field between
     training goals is an interpolation); then the QP is solved again, up to
-    ``cutting_plane_rounds`` times. A goal whose raised margin makes its rows
-    infeasible goes back to its base margin, and only that goal is solved again: the
-    goals are separate QPs, and on 2,000-panel maps each costs minutes.
+    ``cutting_plane_rounds`` times. If raised margins make the rows infeasible, the
+    base margins are restored.
 
     With ``backoff > 0`` (the initial policy), when some goal's rows are infeasible in
     the first round (or DAQP stalls on them: a margin at the edge of what the basis
@@ -637,37 +636,26 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
             # DAQP's verdict is trusted while margins back off; only a final one is
             # confirmed (and certified) by NNLS, far slower on large maps, below
             lowering = W is None and halvings < backoff
-            up = ~np.isclose(constraints.margins, constraints.base)
-            raised = bool(up.any())
+            raised = not np.allclose(constraints.margins, constraints.base)
             # After the first round one infeasible goal decides (margins are reset, or
             # the last field is kept), so the other goals' verdicts (each about a full
             # solve) are not needed. A goal DAQP stalls on is at the edge of
             # feasibility, where the minimum-norm field is huge (gen-11 waypoint 1:
             # -39,793 m/s between the constraint points, after 335 s of DAQP and NNLS):
-            # while margins back off, or for a goal whose margin was raised, that counts
-            # as infeasible; only at its base margin does NNLS decide.
+            # while margins back off, or when they were raised, that counts as
+            # infeasible; only at the base margins does NNLS decide.
             result = solve_safe(features, goals, constraints, fit=fit, ridge=config.ridge,
                                 warm_start=W if W is not None else warm_start,
                                 solver=config.qp_solver, confirm=False,
                                 stop_at_first=lowering or W is not None,
-                                stalled_is_infeasible=up | lowering,
+                                stalled_is_infeasible=lowering or raised,
                                 on_goal=slow_goal_log(log, round_index, goals))
         except InfeasibleError as exc:
             j = getattr(exc, 'goal', None)
-            failed = [k for k in (getattr(exc, 'goals', None) or [j]) if k is not None]
-            too_high = [k for k in failed if up[k]]
-            if too_high:
-                # Raised margins went too far (in this call's rounds, or in an earlier
-                # fit's: the optimiser's constraints keep them): those goals go back to
-                # their base margins. The goals solved at their raised margins keep
-                # them and are taken from the memo (gen-05 waypoint 1 re-solved all
-                # nine goals at about four minutes each after goal 7 failed).
-                constraints.margins[too_high] = constraints.base[too_high]
-                if log:
-                    for k in too_high:
-                        log(f'  QP {round_index}, goal {k + 1} of {len(goals)}: infeasible '
-                            'at its raised margin, back to its base margin '
-                            f'{constraints.base[k]:.4f} m/s')
+            if raised:
+                # raised margins went too far (in this call's rounds, or in an earlier
+                # fit's: the optimiser's constraints keep them): back to the base ones
+                constraints.margins[:] = constraints.base
                 continue
             if lowering and j is not None:
                 # the base margin (with the cuts so far) is too much for goal j
