@@ -245,6 +245,39 @@ def test_each_goal_solved_reports_its_outcome_time_and_iterations():
     assert [(j, outcome) for j, outcome, _, _ in seen] == [(0, 'stalled')]
 
 
+def test_goals_solved_in_a_given_order_give_the_same_field_and_stop_at_the_first_failure():
+    rng = np.random.default_rng(4)
+    S = np.eye(4) + 0.1 * rng.standard_normal((4, 4))
+    problems = [feasible_problem(rng, 6, 30) for _ in range(4)]
+    blocks = [GoalBlock(S[j], A, b) for j, (A, b) in enumerate(problems)]
+    seen = []
+
+    def on_goal(j, outcome, *_):
+        seen.append((j, outcome))
+
+    plain = solve_per_goal(blocks, S, solver='daqp', confirm=False)
+    ordered = solve_per_goal(blocks, S, solver='daqp', confirm=False, order=[2, 0, 3, 1],
+                             on_goal=on_goal)
+    assert seen == [(2, 'solved'), (0, 'solved'), (3, 'solved'), (1, 'solved')]
+    np.testing.assert_allclose(ordered.W_free, plain.W_free, rtol=0, atol=1e-9)
+    assert len(ordered.duals) == 4 and all(d is not None for d in ordered.duals)
+    # goal 3 infeasible (x_0 >= 1 and -x_0 >= 0) and first: nothing else is solved
+    G = np.zeros((2, 6))
+    G[0, 0], G[1, 0] = 1.0, -1.0
+    blocks[3] = GoalBlock(S[3], G, np.array([1.0, 0.0]))
+    seen.clear()
+    with pytest.raises(InfeasibleError) as info:
+        solve_per_goal(blocks, S, solver='daqp', confirm=False, order=[3, 0, 1, 2],
+                       stop_at_first=True, on_goal=on_goal)
+    assert seen == [(3, 'infeasible')] and info.value.goal == 3 and info.value.goals == [3]
+    # in the default order the same failure comes last, after three solves
+    seen.clear()
+    with pytest.raises(InfeasibleError):
+        solve_per_goal(blocks, S, solver='daqp', confirm=False, stop_at_first=True,
+                       on_goal=on_goal)
+    assert seen == [(0, 'solved'), (1, 'solved'), (2, 'solved'), (3, 'infeasible')]
+
+
 def kkt_residuals(G, h, x, duals):
     """Relative residuals of the optimality conditions of ``min ||x||^2, G x >= h``.
 

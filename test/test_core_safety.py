@@ -254,21 +254,52 @@ def test_a_margin_above_the_flux_bound_is_reported_as_the_maps_limit(paper_works
 
 
 def test_margins_raised_by_an_earlier_solve_fall_back_to_the_base_ones(
-        paper_workspace, paper_config, paper_basis, paper_initial):
+        paper_workspace, paper_config, paper_basis, paper_initial, monkeypatch):
     """The optimiser's fits keep the margins earlier fits raised; raised too far they
     made its next fit's first round infeasible and policy iteration stopped there."""
-    from ahpf_nav_ros.core.safety import dense_sample, solve_with_cuts
+    from ahpf_nav_ros.core import safety
+    from ahpf_nav_ros.core.safety import dense_sample, raised_first, solve_with_cuts
 
     panels, basis = paper_basis
     policy, info = paper_initial[2]
     constraints = info['constraints'].copy()
     # 1.2 m/s: waypoint 2's rows are infeasible from 0.6 m/s on (test above)
     constraints.margins = 12.0 * constraints.base
+    first = raised_first(constraints)
+    monkeypatch.setattr(safety, 'SLOW_GOAL_S', 0.0)   # a line per goal
+    lines = []
     W, rounds = solve_with_cuts(policy, paper_workspace.waypoint(2), paper_config,
                                 constraints, dense_sample(basis, panels, paper_config),
-                                max_rounds=0)
+                                max_rounds=0, log=lines.append)
     assert np.all(np.isfinite(W)) and rounds[0]['dense_worst_margin'] > 0
     np.testing.assert_array_equal(constraints.margins, constraints.base)
+    # one failure decides: only the first goal tried is tried at the raised margins,
+    # then every goal is solved once at its base margin
+    m = len(constraints.base)
+    per_goal = [line for line in lines if line.startswith('  QP 0, goal ') and ' at (' in line]
+    assert ': infeasible after ' in per_goal[0]
+    assert per_goal[0].startswith(f'  QP 0, goal {first[0] + 1} of {m} at ')
+    assert lines[1] == (f'  QP 0, goal {first[0] + 1} of {m}: infeasible at its raised '
+                        f'margin {12.0 * constraints.base[first[0]]:.4f} m/s: every goal '
+                        'back to its base margin')
+    assert len(per_goal) == m + 1 and all(': solved in ' in line for line in per_goal[1:])
+
+
+def test_raised_goals_are_tried_first_the_largest_last_solution_first(paper_initial):
+    from ahpf_nav_ros.core.safety import raised_first
+
+    constraints = paper_initial[2][1]['constraints'].copy()
+    m = len(constraints.base)
+    constraints.margins[:] = constraints.base
+    assert raised_first(constraints) == list(range(m))
+    # the memo's solutions (key, y, multipliers); goal j's has norm sizes[j]
+    sizes = [0.3, 0.2, 0.5, 0.1, 0.9, 0.4, 0.7, 0.6, 0.8][:m]
+    constraints.memo = {j: (None, np.array([0.6, 0.8]) * v, None) for j, v in enumerate(sizes)}
+    constraints.margins[[1, 4, 6]] *= 1.5
+    assert raised_first(constraints) == [4, 6, 1] + [j for j in range(m) if j not in (1, 4, 6)]
+    # a goal with no solution yet counts as the smallest
+    del constraints.memo[4]
+    assert raised_first(constraints)[:3] == [6, 1, 4]
 
 
 class ScriptedDense:

@@ -444,7 +444,7 @@ def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, con
 def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
                    solver='daqp', duals=None, confirm=True, memo=None, keys=None,
                    stop_at_first=False, stalled_is_infeasible=False, on_goal=None,
-                   **kwargs):
+                   order=None, **kwargs):
     """Solve the policy QP goal by goal, then ``W = pinv(S) Y``.
 
     With no more goals than features (``M <= F``) and ``S`` of full row rank, every
@@ -491,6 +491,11 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
         ``'infeasible'`` or ``'stalled'``, the goal's wall time in seconds and its
         solver iterations (None unless solved). For progress reports on large maps,
         where one goal can take many minutes.
+    order : sequence of int, optional
+        The goals' indices in the order they are solved (default ``0 .. M-1``). With
+        ``stop_at_first``, a caller that expects some goal to fail puts it first: the
+        goals solved before a failure are solved for nothing when the caller then
+        changes every goal's rows.
     **kwargs
         Passed to :func:`solve_policy_qp`.
 
@@ -506,24 +511,25 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
         is tried unless ``stop_at_first``), ``goal`` the first, ``duals`` the multipliers
         of the goals solved so far (warm starts for a retry).
     """
-    rows = []
+    rows = [None] * len(blocks)
     failed = []
     first_error = None
     totals = {'solve_time': 0.0, 'setup_time': 0.0, 'iterations': 0, 'n_variables': 0,
               'n_constraints': 0, 'nnz': 0}
     worst = np.inf
     statuses = set()
-    new_duals = []
-    for j, blk in enumerate(blocks):
+    new_duals = {}
+    last = None          # the multipliers of the goal handled just before
+    for j in (range(len(blocks)) if order is None else order):
+        blk = blocks[j]
         if solver in ('nnls', 'daqp'):
             if memo is not None and keys is not None and j in memo and memo[j][0] == keys[j]:
-                _, y, dual = memo[j]
-                rows.append(y)
-                new_duals.append(dual)
+                _, rows[j], last = memo[j]
+                new_duals[j] = last
                 continue
             start = duals[j] if duals is not None and j < len(duals) else None
-            if start is None and new_duals:
-                start = new_duals[-1]
+            if start is None:
+                start = last
             t_goal = time.perf_counter()
             try:
                 try:
@@ -539,12 +545,11 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
                             time.perf_counter() - t_goal, None)
                 failed.append(j)
                 first_error = first_error or exc
-                rows.append(None)
-                new_duals.append(start)
+                new_duals[j] = last = start
                 if stop_at_first:
                     break
                 continue
-            new_duals.append(dual)
+            new_duals[j] = last = dual
             if on_goal is not None:
                 on_goal(j, 'solved', time.perf_counter() - t_goal, int(res.iterations))
             if memo is not None and keys is not None:
@@ -554,11 +559,13 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
             y0 = None if warm_start is None else (warm_start.T @ features[j])[None, :]
             res = solve_policy_qp([single], ridge=ridge, min_norm=min_norm, warm_start=y0,
                                   **kwargs)
-        rows.append(res.W_free[0])
+        rows[j] = res.W_free[0]
         statuses.add(res.status)
         worst = min(worst, res.worst_row_margin)
         for key in totals:
             totals[key] += getattr(res, key)
+    # per goal up to the last one handled (None: not tried, start from a neighbour's)
+    new_duals = [new_duals.get(j) for j in range(max(new_duals, default=-1) + 1)]
     if failed:
         first_error.goal = failed[0]
         first_error.goals = failed

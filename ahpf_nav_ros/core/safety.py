@@ -463,7 +463,7 @@ def conflict_points(sample, certificate, count=8):
 
 def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=None,
                solver='daqp', margins=None, confirm=True, stop_at_first=False,
-               stalled_is_infeasible=False, on_goal=None):
+               stalled_is_infeasible=False, on_goal=None, order=None):
     """Solve a policy QP whose fields are safe at every (goal, constraint point) pair.
 
     Per goal when there are no more goals than goal features (the usual case: the
@@ -495,6 +495,8 @@ def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=Non
         :func:`.solve_per_goal`).
     on_goal : callable, optional
         Per-goal split: called after each goal (see :func:`.solve_per_goal`).
+    order : sequence of int, optional
+        Per-goal split: the order the goals are solved in (see :func:`.solve_per_goal`).
 
     Returns
     -------
@@ -523,7 +525,7 @@ def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=Non
                               memo=constraints.memo, keys=keys,
                               stop_at_first=stop_at_first,
                               stalled_is_infeasible=stalled_is_infeasible,
-                              on_goal=on_goal, **kwargs)
+                              on_goal=on_goal, order=order, **kwargs)
     return solve_policy_qp(blocks, ridge=ridge, min_norm=fit is None, warm_start=warm_start)
 
 
@@ -559,6 +561,34 @@ def slow_goal_log(log, round_index, goals):
     return on_goal
 
 
+def raised_first(constraints):
+    """The order a round with raised margins solves its goals in: the likeliest to fail first.
+
+    One goal infeasible at its raised margin sends every goal back to its base margin,
+    so the goals solved before it were solved for nothing: on gen-05 waypoint 1 six goals,
+    one of them 242 s, before goal 7 was found infeasible after 208 s. The raised goals
+    come first, the one whose last solution (the memo's) is largest first, then the
+    others in their own order: the minimum-norm field grows without bound as the
+    margin nears what the basis admits (gen-00 waypoint 1: the goal that failed had the
+    largest, 0.305 against 0.16-0.28). The goals are separate QPs, so the order does not
+    change the field.
+
+    Parameters
+    ----------
+    constraints : SafetyConstraints
+
+    Returns
+    -------
+    list of int
+        Goal indices, shape (M,).
+    """
+    up = ~np.isclose(constraints.margins, constraints.base)
+    size = [np.linalg.norm(constraints.memo[j][1]) if j in constraints.memo else 0.0
+            for j in range(len(up))]
+    raised = sorted(np.flatnonzero(up), key=lambda j: -size[j])
+    return [int(j) for j in raised] + [int(j) for j in np.flatnonzero(~up)]
+
+
 def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=None,
                     warm_start=None, log=None, max_rounds=None, confirm=False,
                     backoff=0):
@@ -570,7 +600,8 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
     neighbouring goals fall short is raised by half the shortfall (the field between
     training goals is an interpolation); then the QP is solved again, up to
     ``cutting_plane_rounds`` times. If raised margins make the rows infeasible, the
-    base margins are restored.
+    base margins are restored; the goals likeliest to fail are tried first
+    (:func:`raised_first`).
 
     With ``backoff > 0`` (the initial policy), when some goal's rows are infeasible in
     the first round (or DAQP stalls on them: a margin at the edge of what the basis
@@ -637,24 +668,30 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
             # confirmed (and certified) by NNLS, far slower on large maps, below
             lowering = W is None and halvings < backoff
             raised = not np.allclose(constraints.margins, constraints.base)
-            # After the first round one infeasible goal decides (margins are reset, or
-            # the last field is kept), so the other goals' verdicts (each about a full
-            # solve) are not needed. A goal DAQP stalls on is at the edge of
-            # feasibility, where the minimum-norm field is huge (gen-11 waypoint 1:
-            # -39,793 m/s between the constraint points, after 335 s of DAQP and NNLS):
-            # while margins back off, or when they were raised, that counts as
-            # infeasible; only at the base margins does NNLS decide.
+            # After the first round, or at raised margins, one infeasible goal decides
+            # (margins are reset, or the last field is kept), so the other goals'
+            # verdicts (each about a full solve) are not needed. A goal DAQP stalls on
+            # is at the edge of feasibility, where the minimum-norm field is huge
+            # (gen-11 waypoint 1: -39,793 m/s between the constraint points, after
+            # 335 s of DAQP and NNLS): while margins back off, or when they were
+            # raised, that counts as infeasible; only at the base margins does NNLS
+            # decide.
             result = solve_safe(features, goals, constraints, fit=fit, ridge=config.ridge,
                                 warm_start=W if W is not None else warm_start,
                                 solver=config.qp_solver, confirm=False,
-                                stop_at_first=lowering or W is not None,
+                                stop_at_first=lowering or raised or W is not None,
                                 stalled_is_infeasible=lowering or raised,
-                                on_goal=slow_goal_log(log, round_index, goals))
+                                on_goal=slow_goal_log(log, round_index, goals),
+                                order=raised_first(constraints) if raised else None)
         except InfeasibleError as exc:
             j = getattr(exc, 'goal', None)
             if raised:
                 # raised margins went too far (in this call's rounds, or in an earlier
                 # fit's: the optimiser's constraints keep them): back to the base ones
+                if log and j is not None:
+                    log(f'  QP {round_index}, goal {j + 1} of {len(goals)}: infeasible at its '
+                        f'raised margin {constraints.margins[j]:.4f} m/s: every goal back '
+                        'to its base margin')
                 constraints.margins[:] = constraints.base
                 continue
             if lowering and j is not None:
