@@ -4,8 +4,8 @@ Each site is a rectangular hall with rows of racks (0.8 m deep, aisles of 2 m), 
 here so the boundary grows in steps: 8 x 6 m with 2 racks (~30 m of boundary) up to a
 30 x 50 m warehouse with 16 racks (~500 m, 16 holes). One waypoint per site (the first,
 in an aisle) is trained with the trainer's defaults; the table gives the panels, the
-time of the safe initial policy (basis, QP, cutting planes), of the optimiser, and the
-worst dense margin, so it says which part grows how.
+time of the safe initial policy (basis, QP, cutting planes), of the optimiser, the
+improvement rounds it ran, and the worst dense margin, so it says which part grows how.
 
     .venv/bin/python benchmarks/bench_training.py                     # every size
     .venv/bin/python benchmarks/bench_training.py --sizes 30,70 --method initial
@@ -98,11 +98,14 @@ def row(size, ws, info, initial, total):
     """One table row: the site's size, panels, and where the seconds went."""
     length, holes = map_suite.boundary_stats(ws)
     parts = info.get('optimiser', {}).get('timings', {})
+    history = info.get('optimiser', {}).get('history')
     return {'nominal_m': size, 'boundary_m': length, 'holes': holes,
             'panels': info.get('panels'),
             'basis': info['basis_size'], 'initial_s': initial,
             'rollouts_s': parts.get('rollouts_s'), 'fits_s': parts.get('fits_s'),
             'optimise_s': total - initial, 'total_s': total,
+            # improvement rounds run (the stop rule decides how many)
+            'rounds': None if history is None else sum(h['iteration'] > 0 for h in history),
             'margin': info['safety']['worst_margin']}
 
 
@@ -111,7 +114,8 @@ COLUMNS = (('nominal_m', 'nominal', 'd'), ('boundary_m', 'boundary m', '.1f'),
            ('holes', 'holes', 'd'), ('panels', 'panels', 'd'), ('basis', 'basis', 'd'),
            ('initial_s', 'initial s', '.1f'), ('rollouts_s', 'rollouts s', '.1f'),
            ('fits_s', 'fits s', '.1f'), ('optimise_s', 'optimise s', '.1f'),
-           ('total_s', 'total s', '.1f'), ('margin', 'margin m/s', '+.4f'))
+           ('total_s', 'total s', '.1f'), ('rounds', 'rounds', 'd'),
+           ('margin', 'margin m/s', '+.4f'))
 
 
 def format_row(values):

@@ -5,6 +5,8 @@ import os
 import pstats
 import runpy
 
+from ahpf_nav_ros.core.config import TrainingConfig
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BENCH = runpy.run_path(os.path.join(ROOT, 'benchmarks', 'bench_training.py'))
 
@@ -20,6 +22,8 @@ def test_the_30_m_site_is_timed_profiled_and_written(tmp_path, capsys):
     # the parts are parts of the whole, and the field passed the dense check's margin
     assert 0 < row['rollouts_s'] + row['fits_s'] <= row['optimise_s'] <= row['total_s']
     assert row['margin'] > 0
+    # the improvement rounds run, within the configured most
+    assert 1 <= row['rounds'] <= TrainingConfig().iterations
     assert BENCH['format_row'](row) in printed
     # the profile holds the training itself, and its table was printed
     stats = pstats.Stats(prefix + '_30.prof')
