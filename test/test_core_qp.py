@@ -261,6 +261,14 @@ def test_goals_solved_in_a_given_order_give_the_same_field_and_stop_at_the_first
     assert seen == [(2, 'solved'), (0, 'solved'), (3, 'solved'), (1, 'solved')]
     np.testing.assert_allclose(ordered.W_free, plain.W_free, rtol=0, atol=1e-9)
     assert len(ordered.duals) == 4 and all(d is not None for d in ordered.duals)
+    # every goal from the memo: solved, the same field, nothing solved again
+    memo, keys = {}, list('abcd')
+    solve_per_goal(blocks, S, solver='daqp', confirm=False, memo=memo, keys=keys)
+    seen.clear()
+    again = solve_per_goal(blocks, S, solver='daqp', confirm=False, memo=memo, keys=keys,
+                           on_goal=on_goal)
+    assert again.status == 'solved' and not seen
+    np.testing.assert_allclose(again.W_free, plain.W_free, rtol=0, atol=1e-9)
     # goal 3 infeasible (x_0 >= 1 and -x_0 >= 0) and first: nothing else is solved
     G = np.zeros((2, 6))
     G[0, 0], G[1, 0] = 1.0, -1.0

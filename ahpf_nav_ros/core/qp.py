@@ -526,6 +526,7 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
             if memo is not None and keys is not None and j in memo and memo[j][0] == keys[j]:
                 _, rows[j], last = memo[j]
                 new_duals[j] = last
+                statuses.add('solved')      # the memo holds solved goals only
                 continue
             start = duals[j] if duals is not None and j < len(duals) else None
             if start is None:
