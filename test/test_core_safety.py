@@ -285,6 +285,52 @@ def test_margins_raised_by_an_earlier_solve_fall_back_to_the_base_ones(
     assert len(per_goal) == m + 1 and all(': solved in ' in line for line in per_goal[1:])
 
 
+def test_a_raised_margin_found_infeasible_is_not_tried_again(
+        paper_workspace, paper_config, paper_basis, paper_initial, monkeypatch):
+    """Points are only ever added, so a goal infeasible at a margin stays so: a later
+    round that raises it that far again goes straight back to the base margins."""
+    from ahpf_nav_ros.core import safety
+    from ahpf_nav_ros.core.safety import dense_sample, raised_first, solve_with_cuts
+
+    panels, basis = paper_basis
+    policy, info = paper_initial[2]
+    constraints = info['constraints'].copy()
+    base = constraints.base.copy()
+    dense = dense_sample(basis, panels, paper_config)
+    wp = paper_workspace.waypoint(2)
+    constraints.margins = 12.0 * base             # 1.2 m/s: infeasible (test above)
+    k = raised_first(constraints)[0]
+    W1, _ = solve_with_cuts(policy, wp, paper_config, constraints, dense, max_rounds=0)
+    expected = np.full(len(base), np.inf)
+    expected[k] = 12.0 * base[k]
+    np.testing.assert_array_equal(constraints.ceiling, expected)
+    np.testing.assert_array_equal(constraints.copy().ceiling, expected)
+    # at or above the ceiling again: no attempt, the same field as the attempt gave
+    monkeypatch.setattr(safety, 'SLOW_GOAL_S', 0.0)   # a line per goal solved
+    constraints.margins = 12.0 * base
+    constraints.margins[k] = 13.0 * base[k]
+    lines = []
+    W2, _ = solve_with_cuts(policy, wp, paper_config, constraints, dense, max_rounds=0,
+                            log=lines.append)
+    assert lines[0] == (f'  QP 0, goal {k + 1} of {len(base)}: its raised margin '
+                        f'{13.0 * base[k]:.4f} m/s was infeasible already: every goal '
+                        'back to its base margin')
+    assert not any(' infeasible after ' in line for line in lines)
+    np.testing.assert_array_equal(constraints.margins, base)
+    np.testing.assert_allclose(W2, W1, rtol=0, atol=1e-9 * np.abs(W1).max())
+    # at base margins nothing is known infeasible, whatever the ceiling
+    assert len(constraints.known_infeasible()) == 0
+    # below the ceiling the goal is tried again
+    constraints.margins[k] = 11.0 * base[k]
+    assert len(constraints.known_infeasible()) == 0
+    lines.clear()
+    solve_with_cuts(policy, wp, paper_config, constraints, dense, max_rounds=0,
+                    log=lines.append)
+    assert lines[0].startswith(f'  QP 0, goal {k + 1} of {len(base)} at (')
+    assert ' infeasible after ' in lines[0]
+    assert constraints.ceiling[k] == 11.0 * base[k]
+
+
 def test_raised_goals_are_tried_first_the_largest_last_solution_first(paper_initial):
     from ahpf_nav_ros.core.safety import raised_first
 

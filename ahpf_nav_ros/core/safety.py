@@ -312,6 +312,10 @@ class SafetyConstraints:
     row_scale : ndarray, shape (R,)
         The fraction of its goal's margin each point requires: 1 for the configured
         points, :data:`CUT_SCALE` for cutting planes.
+    ceiling : ndarray, shape (M,)
+        Per training goal, the lowest margin at which DAQP found its rows infeasible
+        (inf: none), m/s. Points are only ever added, so the goal's rows stay
+        infeasible at that margin and above.
     """
 
     sample: BoundarySample
@@ -320,6 +324,7 @@ class SafetyConstraints:
     duals: list = None
     row_scale: np.ndarray = None
     memo: dict = None
+    ceiling: np.ndarray = None
 
     def __post_init__(self):
         self.memo = {}
@@ -327,6 +332,8 @@ class SafetyConstraints:
         self.base = self.margins.copy() if self.base is None else np.array(self.base, float)
         if self.row_scale is None:
             self.row_scale = np.ones(len(self.sample))
+        self.ceiling = np.full(len(self.margins), np.inf) if self.ceiling is None \
+            else np.array(self.ceiling, dtype=float)
 
     def rows(self, goal, margin):
         """Unit-norm safety rows ``A y >= b`` of one goal whose margin is ``margin``."""
@@ -350,7 +357,18 @@ class SafetyConstraints:
         duals = None if self.duals is None else [None if d is None else d.copy()
                                                  for d in self.duals]
         return SafetyConstraints(self.sample, self.margins.copy(), self.base.copy(), duals,
-                                 self.row_scale.copy())
+                                 self.row_scale.copy(), ceiling=self.ceiling.copy())
+
+    def known_infeasible(self):
+        """The goals whose raised margin is at or above their :attr:`ceiling`.
+
+        Returns
+        -------
+        ndarray of int
+            Goal indices, in their own order.
+        """
+        up = ~np.isclose(self.margins, self.base)
+        return np.flatnonzero(up & (self.margins >= self.ceiling))
 
 
 #: Cutting-plane points require this fraction of the goal's margin: the dense check
@@ -668,6 +686,19 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
             # confirmed (and certified) by NNLS, far slower on large maps, below
             lowering = W is None and halvings < backoff
             raised = not np.allclose(constraints.margins, constraints.base)
+            known = constraints.known_infeasible() if raised else []
+            if len(known):
+                # DAQP found this goal's rows infeasible at this margin or below, with
+                # fewer points: the attempt would fail as that one did (gen-11
+                # waypoint 1: four of its six fits raised goal 1 to the 0.075 m/s it
+                # had failed at, 7-9 s a verdict)
+                k = int(known[0])
+                if log:
+                    log(f'  QP {round_index}, goal {k + 1} of {len(goals)}: its raised '
+                        f'margin {constraints.margins[k]:.4f} m/s was infeasible already: '
+                        'every goal back to its base margin')
+                constraints.margins[:] = constraints.base
+                raised = False
             # After the first round, or at raised margins, one infeasible goal decides
             # (margins are reset, or the last field is kept), so the other goals'
             # verdicts (each about a full solve) are not needed. A goal DAQP stalls on
@@ -687,7 +718,11 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
             j = getattr(exc, 'goal', None)
             if raised:
                 # raised margins went too far (in this call's rounds, or in an earlier
-                # fit's: the optimiser's constraints keep them): back to the base ones
+                # fit's: the optimiser's constraints keep them): back to the base ones.
+                # A stall is not a proof, so only a DAQP verdict sets the ceiling.
+                if j is not None and not getattr(exc, 'stalled', False):
+                    constraints.ceiling[j] = min(constraints.ceiling[j],
+                                                 constraints.margins[j])
                 if log and j is not None:
                     log(f'  QP {round_index}, goal {j + 1} of {len(goals)}: infeasible at its '
                         f'raised margin {constraints.margins[j]:.4f} m/s: every goal back '
