@@ -178,17 +178,25 @@ def test_a_goal_daqp_stalls_on_counts_as_infeasible_only_when_asked(seed, monkey
     assert info.value.stalled and info.value.goals == [0]
     # from a warm start (the multipliers DAQP stalled with) it stalls again, and is not
     # tried from scratch: the verdict would be the same. One warm call per goal (the
-    # second goal starts from the first one's start; counted, the solver is real)
+    # second goal starts from the first one's start, in a DAQP workspace; counted, the
+    # solver is real)
     _, stalled = raw_daqp(G, h)
     calls = []
     real_solve = daqp.solve
+    real_workspace_solve = qp.DaqpWorkspace.solve
 
     def counted(*args, **kwargs):
         calls.append('dual_start' in kwargs)
         return real_solve(*args, **kwargs)
 
+    def counted_workspace(self, G, h, dual_start, settings):
+        out = real_workspace_solve(self, G, h, dual_start, settings)
+        calls.append(out[3])
+        return out
+
     with monkeypatch.context() as patch:
         patch.setattr(daqp, 'solve', counted)
+        patch.setattr(qp.DaqpWorkspace, 'solve', counted_workspace)
         with pytest.raises(InfeasibleError) as info:
             solve_per_goal(blocks, S, solver='daqp', confirm=False, duals=[stalled['lam']],
                            stalled_is_infeasible=True)
@@ -284,6 +292,57 @@ def test_goals_solved_in_a_given_order_give_the_same_field_and_stop_at_the_first
         solve_per_goal(blocks, S, solver='daqp', confirm=False, stop_at_first=True,
                        on_goal=on_goal)
     assert seen == [(0, 'solved'), (1, 'solved'), (2, 'solved'), (3, 'infeasible')]
+
+
+def test_goals_sharing_their_rows_follow_on_in_one_daqp_workspace(monkeypatch):
+    """The goals of a round share their unit rows: each continues in the workspace of
+    the goal before it, and every field is the one a fresh solve gives."""
+    rng = np.random.default_rng(6)
+    G = rng.standard_normal((300, 40))
+    G /= np.linalg.norm(G, axis=1)[:, None]
+    x0 = rng.standard_normal(40)
+    base = G @ x0 - 0.3 * rng.random(300)
+    hs = [base + 0.02 * rng.standard_normal(300) for _ in range(5)]
+    S = np.eye(5) + 0.1 * rng.standard_normal((5, 5))
+    calls = []
+    real_solve = daqp.solve
+    real_workspace_solve = qp.DaqpWorkspace.solve
+
+    def counted(*args, **kwargs):
+        calls.append('solve')
+        return real_solve(*args, **kwargs)
+
+    def counted_workspace(self, G, h, dual_start, settings):
+        out = real_workspace_solve(self, G, h, dual_start, settings)
+        calls.append('warm' if out[3] else 'cold')
+        return out
+
+    with monkeypatch.context() as patch:
+        patch.setattr(daqp, 'solve', counted)
+        patch.setattr(qp.DaqpWorkspace, 'solve', counted_workspace)
+        shared = solve_per_goal([GoalBlock(S[j], G, h) for j, h in enumerate(hs)], S,
+                                solver='daqp', confirm=False)
+        assert calls == ['cold'] + ['warm'] * 4
+        # rows that are not the same array: each goal solved on its own, as before
+        calls.clear()
+        apart = solve_per_goal([GoalBlock(S[j], G.copy(), h) for j, h in enumerate(hs)], S,
+                               solver='daqp', confirm=False)
+        assert calls == ['cold'] + ['warm'] * 4      # a fresh workspace set up per goal
+    for j, h in enumerate(hs):
+        y, _ = solve_ldp(G, h)
+        np.testing.assert_allclose(S[j] @ shared.W_free, y, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(shared.W_free, apart.W_free, rtol=0, atol=1e-9)
+    # a workspace set up on other rows starts again; one that did not end optimal is reset
+    ws = qp.DaqpWorkspace()
+    x, flag, info, warm = ws.solve(G, hs[0], None, qp.DAQP_SETTINGS)
+    assert flag == qp.DAQP_OPTIMAL and not warm and ws.G is G
+    x, flag, info, warm = ws.solve(G, hs[1], None, qp.DAQP_SETTINGS)
+    assert flag == qp.DAQP_OPTIMAL and warm
+    infeasible = np.vstack([G, [np.eye(40)[0]], [-np.eye(40)[0]]])
+    with pytest.raises(InfeasibleError):
+        solve_ldp_daqp(infeasible, np.concatenate([hs[1], [1.0, 0.0]]), confirm=False,
+                       workspace=ws)
+    assert ws.model is None and ws.G is None
 
 
 def kkt_residuals(G, h, x, duals):

@@ -188,8 +188,57 @@ def within_round_off(G, h, x):
     return worst <= INEXACT_TOLERANCE * max(1.0, float(np.linalg.norm(x)))
 
 
+class DaqpWorkspace:
+    """One DAQP workspace for least-distance programmes that share their rows ``G``.
+
+    ``daqp.solve`` factorises the starting active set from scratch on every call, row
+    by row: on gen-00 a goal warm-started from its neighbour's multipliers spent about
+    as long on that as on its 100-260 iterations. The goals of a round share their unit
+    rows and differ only in ``h``, so the next goal can continue from the last one's
+    working set, factorisation included (``daqp.Model``), which is the start the
+    neighbour's multipliers would give.
+    """
+
+    def __init__(self):
+        self.model = None
+        self.G = None
+
+    def solve(self, G, h, dual_start, settings):
+        """Solve ``min ||x||^2, G x >= h``: from the last working set if ``G`` is the
+        rows this workspace holds (the same object), else set up from ``dual_start``.
+
+        Returns
+        -------
+        x : ndarray, shape (n,)
+        flag : int
+            DAQP's exit flag.
+        info : dict
+            DAQP's ``info`` (``iterations``, ``lam``).
+        warm : bool
+            Whether it started from a working set (the last one, or ``dual_start``).
+        """
+        warm = dual_start is not None
+        if self.model is None or self.G is not G:
+            n = G.shape[1]
+            self.model = daqp.Model()
+            self.model.settings = dict(settings)
+            self.model.setup(np.eye(n), np.zeros(n), G, np.full(len(h), 1e30), h,
+                             np.zeros(len(h), dtype=np.int32), dual_start=dual_start)
+            self.G = G
+        else:
+            self.model.update(blower=h)
+            warm = True
+        x, _, flag, info = self.model.solve()
+        return x, flag, info, warm
+
+    def reset(self):
+        """Forget the working set (after a solve that did not end optimal)."""
+        self.model = None
+        self.G = None
+
+
 def solve_ldp_daqp(G, h, dual_start=None, confirm=True, fallback=True, iter_limit=None,
-                   retry_cold=True, accept_inexact=True):
+                   retry_cold=True, accept_inexact=True, workspace=None):
     """``min ||x||^2  s.t.  G x >= h`` with DAQP, optionally warm-started.
 
     Parameters
@@ -214,6 +263,11 @@ def solve_ldp_daqp(G, h, dual_start=None, confirm=True, fallback=True, iter_limi
         Take an answer DAQP flags inexact if it meets the rows to round-off
         (:func:`within_round_off`) instead of counting it as a stall. A caller that reads
         a stall as the edge of feasibility says no.
+    workspace : DaqpWorkspace, optional
+        The first attempt runs in it (from its last working set when it holds these
+        rows, ``G`` the same object; ``dual_start`` then goes unused), and it is left
+        holding this solve, or reset if the attempt did not end optimal. What follows
+        a first attempt that did not (a retry from scratch, NNLS) is as without it.
 
     Returns
     -------
@@ -242,20 +296,28 @@ def solve_ldp_daqp(G, h, dual_start=None, confirm=True, fallback=True, iter_limi
         kwargs['dual_start'] = start
     iterations = 0
     while True:
-        x, _, flag, info = daqp.solve(np.eye(n), np.zeros(n), G, np.full(len(h), 1e30), h,
-                                      np.zeros(len(h), dtype=np.int32), **kwargs)
+        warm = 'dual_start' in kwargs
+        if workspace is not None:
+            settings = {k: v for k, v in kwargs.items() if k != 'dual_start'}
+            x, flag, info, warm = workspace.solve(G, h, kwargs.get('dual_start'), settings)
+        else:
+            x, _, flag, info = daqp.solve(np.eye(n), np.zeros(n), G, np.full(len(h), 1e30),
+                                          h, np.zeros(len(h), dtype=np.int32), **kwargs)
         iterations += int(info['iterations'])
         if flag == DAQP_OPTIMAL_INEXACT and accept_inexact and within_round_off(G, h, x):
             flag = DAQP_OPTIMAL
         if flag == DAQP_OPTIMAL:
             return np.asarray(x, dtype=float), np.asarray(info['lam'], dtype=float), \
                 iterations
-        if 'dual_start' not in kwargs or not retry_cold \
-                or (flag == DAQP_INFEASIBLE and not confirm):
+        if workspace is not None:
+            # its working set is no start for the next goal; the rest goes as without it
+            workspace.reset()
+            workspace = None
+        if not warm or not retry_cold or (flag == DAQP_INFEASIBLE and not confirm):
             break
         # a warm start DAQP could not continue from: start again from scratch (an
         # unconfirmed 'infeasible' is taken as it is: callers then lower a margin)
-        del kwargs['dual_start']
+        kwargs.pop('dual_start', None)
     if flag == DAQP_INFEASIBLE and not confirm:
         raise InfeasibleError('the safety constraints are infeasible')
     if flag != DAQP_INFEASIBLE and not fallback:
@@ -414,7 +476,7 @@ def _fit_exact(blk, ridge, solver, dual_start, confirm):
 
 
 def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, confirm=True,
-                       fallback=True):
+                       fallback=True, workspace=None):
     """One goal's QP exactly; returns ``(QpResult, duals or None)``.
 
     ``fallback``: see :func:`solve_ldp_daqp` (minimum-norm QPs; a stalled fit is retried
@@ -422,7 +484,7 @@ def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, con
     as the edge of feasibility: an answer DAQP flags inexact counts as one too, and a
     stall from ``dual_start`` is not tried again from scratch (on the depot's waypoint 6
     both goals that cycled warm cycled again cold: 1,204 and 1,350 s more for the same
-    verdict).
+    verdict). ``workspace``: see :func:`solve_ldp_daqp` (minimum-norm DAQP only).
     """
     t0 = time.perf_counter()
     duals = None
@@ -430,7 +492,7 @@ def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, con
         if solver == 'daqp':
             y, duals, iterations = solve_ldp_daqp(blk.A, blk.b, dual_start, confirm,
                                                   fallback=fallback, accept_inexact=fallback,
-                                                  retry_cold=fallback)
+                                                  retry_cold=fallback, workspace=workspace)
         else:
             y, iterations = solve_ldp(blk.A, blk.b)
     else:
@@ -520,6 +582,10 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
     statuses = set()
     new_duals = {}
     last = None          # the multipliers of the goal handled just before
+    # A goal that starts from the goal before it continues in that goal's DAQP workspace
+    # (the same start, without factorising it again); only while goals follow on.
+    workspace = DaqpWorkspace() if solver == 'daqp' and min_norm else None
+    chained = False
     for j in (range(len(blocks)) if order is None else order):
         blk = blocks[j]
         if solver in ('nnls', 'daqp'):
@@ -527,15 +593,20 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
                 _, rows[j], last = memo[j]
                 new_duals[j] = last
                 statuses.add('solved')      # the memo holds solved goals only
+                chained = False
                 continue
             start = duals[j] if duals is not None and j < len(duals) else None
+            follow = workspace is not None and start is None
             if start is None:
                 start = last
+            if follow and not chained:
+                workspace.reset()
             t_goal = time.perf_counter()
             try:
                 try:
                     res, dual = _solve_block_exact(blk, ridge, min_norm, solver, start,
-                                                   confirm, fallback=not stalled_is_infeasible)
+                                                   confirm, fallback=not stalled_is_infeasible,
+                                                   workspace=workspace if follow else None)
                 except SolverStalledError as stalled:
                     exc = InfeasibleError(f'goal {j}: {stalled}')
                     exc.stalled = True
@@ -547,10 +618,13 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
                 failed.append(j)
                 first_error = first_error or exc
                 new_duals[j] = last = start
+                chained = False
                 if stop_at_first:
                     break
                 continue
             new_duals[j] = last = dual
+            # NNLS's answer (zero multipliers) leaves the workspace reset
+            chained = follow and workspace.model is not None
             if on_goal is not None:
                 on_goal(j, 'solved', time.perf_counter() - t_goal, int(res.iterations))
             if memo is not None and keys is not None:

@@ -127,6 +127,7 @@ class BoundarySample:
         self.normals = np.ascontiguousarray(normals, dtype=float)
         self.D = np.ascontiguousarray(D, dtype=float)
         self._row_norms = np.maximum(np.linalg.norm(self.D, axis=1), 1e-300)
+        self._unit_rows = None
 
     @classmethod
     def on(cls, basis, points, normals):
@@ -177,9 +178,12 @@ class BoundarySample:
         """
         r2 = np.sum((self.points - goal) ** 2, axis=1)
         scale = r2 * self._row_norms
-        A = -self.D / self._row_norms[:, None]
+        if self._unit_rows is None:
+            # one array for every goal: a DAQP workspace keyed on it carries the working
+            # set from goal to goal (qp.DaqpWorkspace), and nine goals share its memory
+            self._unit_rows = -self.D / self._row_norms[:, None]
         b = (margin + np.einsum('rd,rd->r', self.normals, self.points - goal)) / scale
-        return A, b
+        return self._unit_rows, b
 
 
 def dense_check_goals(waypoint, config):
