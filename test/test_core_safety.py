@@ -331,6 +331,37 @@ def test_a_raised_margin_found_infeasible_is_not_tried_again(
     assert constraints.ceiling[k] == 11.0 * base[k]
 
 
+def test_a_fit_never_takes_the_memo_entries_of_another_fit(paper_config, paper_initial,
+                                                           monkeypatch):
+    """Fit entries are keyed on the fit's id, and a freed fit's id can come back as a
+    later fit's: every fit here gets the same id, as if each reused the last one's."""
+    from ahpf_nav_ros.core import safety
+
+    policy, info = paper_initial[2]
+    constraints = info['constraints'].copy()
+    constraints.margins[:] = constraints.base
+    features = policy.features
+    goals = features.centers
+    k = constraints.sample.D.shape[1]
+    rng = np.random.default_rng(8)
+    fit_a = [(rng.standard_normal((40, k)), rng.standard_normal(40), 1.0) for _ in goals]
+    fit_b = [(B, c + 2.0, w) for B, c, w in fit_a]          # other targets
+    monkeypatch.setattr(safety, 'id', lambda obj: 7, raising=False)
+    kwargs = dict(ridge=paper_config.ridge, confirm=False)
+    a = safety.solve_safe(features, goals, constraints, fit=fit_a, **kwargs)
+    b = safety.solve_safe(features, goals, constraints, fit=fit_b, **kwargs)
+    fresh = safety.solve_safe(features, goals, constraints.copy(), fit=fit_b, **kwargs)
+    np.testing.assert_allclose(b.W_free, fresh.W_free, rtol=0,
+                               atol=1e-8 * np.abs(fresh.W_free).max())
+    assert np.abs(b.W_free - a.W_free).max() > 1e-3 * np.abs(a.W_free).max()
+    # the same fit again is taken from the memo: nothing solved
+    seen = []
+    again = safety.solve_safe(features, goals, constraints, fit=fit_b,
+                              on_goal=lambda *args: seen.append(args), **kwargs)
+    assert not seen
+    np.testing.assert_array_equal(again.W_free, b.W_free)
+
+
 def test_raised_goals_are_tried_first_the_largest_last_solution_first(paper_initial):
     from ahpf_nav_ros.core.safety import raised_first
 

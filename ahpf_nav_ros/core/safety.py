@@ -332,6 +332,9 @@ class SafetyConstraints:
 
     def __post_init__(self):
         self.memo = {}
+        # the fit the memo's fit entries were solved for (held, so that its id, in the
+        # keys, cannot pass to a later fit)
+        self.memo_fit = None
         self.margins = np.array(self.margins, dtype=float)
         self.base = self.margins.copy() if self.base is None else np.array(self.base, float)
         if self.row_scale is None:
@@ -539,6 +542,11 @@ def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=Non
         # OSQP needs 20-40k ADMM iterations on the harder waypoints' blocks.
         kwargs = {'eps': 1e-4, 'max_iter': 200000} if solver == 'osqp' else {}
         # a goal is solved again only when its rows, margin or fit changed
+        if fit is not None and constraints.memo_fit is not fit:
+            # another fit's entries cannot serve this one (other targets); dropped, as
+            # a freed fit's id can come back as a new fit's
+            constraints.memo = {j: e for j, e in constraints.memo.items() if e[0][2] is None}
+            constraints.memo_fit = fit
         keys = [(float(margins[j]), len(constraints.sample), None if fit is None
                  else id(fit)) for j in range(len(goals))]
         return solve_per_goal(blocks, s_goals, ridge=ridge, min_norm=fit is None,
