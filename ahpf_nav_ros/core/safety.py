@@ -600,8 +600,9 @@ def raised_first(constraints):
     come first, the one whose last solution (the memo's) is largest first, then the
     others in their own order: the minimum-norm field grows without bound as the
     margin nears what the basis admits (gen-00 waypoint 1: the goal that failed had the
-    largest, 0.305 against 0.16-0.28). The goals are separate QPs, so the order does not
-    change the field.
+    largest, 0.305 against 0.16-0.28). In a minimum-norm QP the goals are separate QPs,
+    so the order does not change the field; a fit's goals share how far the ridge had to
+    be raised (:func:`.qp._fit_exact`), so there it can.
 
     Parameters
     ----------
