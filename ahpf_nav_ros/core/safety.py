@@ -366,6 +366,15 @@ class SafetyConstraints:
         return SafetyConstraints(self.sample, self.margins.copy(), self.base.copy(), duals,
                                  self.row_scale.copy(), ceiling=self.ceiling.copy())
 
+    def raised(self):
+        """Which goals' margins a cutting round raised above their base ones.
+
+        Returns
+        -------
+        ndarray of bool, shape (M,)
+        """
+        return ~np.isclose(self.margins, self.base)
+
     def known_infeasible(self):
         """The goals whose raised margin is at or above their :attr:`ceiling`.
 
@@ -374,8 +383,7 @@ class SafetyConstraints:
         ndarray of int
             Goal indices, in their own order.
         """
-        up = ~np.isclose(self.margins, self.base)
-        return np.flatnonzero(up & (self.margins >= self.ceiling))
+        return np.flatnonzero(self.raised() & (self.margins >= self.ceiling))
 
 
 #: Cutting-plane points require this fraction of the goal's margin: the dense check
@@ -613,7 +621,7 @@ def raised_first(constraints):
     list of int
         Goal indices, shape (M,).
     """
-    up = ~np.isclose(constraints.margins, constraints.base)
+    up = constraints.raised()
     size = [np.linalg.norm(constraints.memo[j][1]) if j in constraints.memo else 0.0
             for j in range(len(up))]
     raised = sorted(np.flatnonzero(up), key=lambda j: -size[j])
@@ -698,8 +706,8 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
             # DAQP's verdict is trusted while margins back off; only a final one is
             # confirmed (and certified) by NNLS, far slower on large maps, below
             lowering = W is None and halvings < backoff
-            raised = not np.allclose(constraints.margins, constraints.base)
-            known = constraints.known_infeasible() if raised else []
+            raised = bool(constraints.raised().any())
+            known = constraints.known_infeasible()
             if len(known):
                 # DAQP found this goal's rows infeasible at this margin or below, with
                 # fewer points: the attempt would fail as that one did (gen-11
