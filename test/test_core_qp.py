@@ -338,6 +338,9 @@ def test_goals_sharing_their_rows_follow_on_in_one_daqp_workspace(monkeypatch):
     assert flag == qp.DAQP_OPTIMAL and not warm and ws.G is G
     x, flag, info, warm = ws.solve(G, hs[1], None, qp.DAQP_SETTINGS)
     assert flag == qp.DAQP_OPTIMAL and warm
+    # each call's own settings: an iteration limit set after the setup holds
+    x, flag, info, warm = ws.solve(G, hs[2], None, dict(qp.DAQP_SETTINGS, iter_limit=1))
+    assert flag != qp.DAQP_OPTIMAL and info['iterations'] <= 1
     infeasible = np.vstack([G, [np.eye(40)[0]], [-np.eye(40)[0]]])
     with pytest.raises(InfeasibleError):
         solve_ldp_daqp(infeasible, np.concatenate([hs[1], [1.0, 0.0]]), confirm=False,

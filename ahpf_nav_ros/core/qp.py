@@ -221,13 +221,14 @@ class DaqpWorkspace:
         if self.model is None or self.G is not G:
             n = G.shape[1]
             self.model = daqp.Model()
-            self.model.settings = dict(settings)
             self.model.setup(np.eye(n), np.zeros(n), G, np.full(len(h), 1e30), h,
                              np.zeros(len(h), dtype=np.int32), dual_start=dual_start)
             self.G = G
         else:
             self.model.update(blower=h)
             warm = True
+        # every call's own settings (an iteration limit), not the first call's
+        self.model.settings = dict(settings)
         x, _, flag, info = self.model.solve()
         return x, flag, info, warm
 
