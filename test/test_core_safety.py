@@ -337,9 +337,7 @@ def test_a_fit_never_takes_the_memo_entries_of_another_fit(paper_config, paper_i
     later fit's: every fit here gets the same id, as if each reused the last one's."""
     from ahpf_nav_ros.core import safety
 
-    policy, info = paper_initial[2]
-    constraints = info['constraints'].copy()
-    constraints.margins[:] = constraints.base
+    policy, constraints = _waypoint_2_at_base(paper_initial)
     features = policy.features
     goals = features.centers
     k = constraints.sample.D.shape[1]
@@ -365,9 +363,8 @@ def test_a_fit_never_takes_the_memo_entries_of_another_fit(paper_config, paper_i
 def test_raised_goals_are_tried_first_the_largest_last_solution_first(paper_initial):
     from ahpf_nav_ros.core.safety import raised_first
 
-    constraints = paper_initial[2][1]['constraints'].copy()
+    _, constraints = _waypoint_2_at_base(paper_initial)
     m = len(constraints.base)
-    constraints.margins[:] = constraints.base
     assert raised_first(constraints) == list(range(m))
     # the memo's solutions (key, y, multipliers); goal j's has norm sizes[j]
     sizes = [0.3, 0.2, 0.5, 0.1, 0.9, 0.4, 0.7, 0.6, 0.8][:m]
