@@ -176,10 +176,12 @@ def test_a_goal_daqp_stalls_on_counts_as_infeasible_only_when_asked(seed, monkey
     with pytest.raises(InfeasibleError) as info:
         solve_per_goal(blocks, S, solver='daqp', confirm=False, stalled_is_infeasible=True)
     assert info.value.stalled and info.value.goals == [0]
-    # from a warm start (the multipliers DAQP stalled with) it stalls again, and is not
-    # tried from scratch: the verdict would be the same. One warm call per goal (the
-    # second goal starts from the first one's start, in a DAQP workspace; counted, the
-    # solver is real)
+    # a stall from a warm start (the multipliers DAQP stalled with) is not tried again
+    # from scratch: the verdict would be the same. One warm call per goal (the second
+    # goal starts from the first one's start, in a DAQP workspace; counted, the solver
+    # is real). The stall is DAQP's iteration limit here: how DAQP 0.11 ends from those
+    # multipliers depends on what it solved before in the process (cycling mostly, but
+    # 14 of 300 repetitions of this test's calls ended infeasible or solved)
     _, stalled = raw_daqp(G, h)
     calls = []
     real_solve = daqp.solve
@@ -197,6 +199,7 @@ def test_a_goal_daqp_stalls_on_counts_as_infeasible_only_when_asked(seed, monkey
     with monkeypatch.context() as patch:
         patch.setattr(daqp, 'solve', counted)
         patch.setattr(qp.DaqpWorkspace, 'solve', counted_workspace)
+        patch.setitem(qp.DAQP_SETTINGS, 'iter_limit', 2)
         with pytest.raises(InfeasibleError) as info:
             solve_per_goal(blocks, S, solver='daqp', confirm=False, duals=[stalled['lam']],
                            stalled_is_infeasible=True)
