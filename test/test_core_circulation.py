@@ -17,8 +17,9 @@ from ahpf_nav_ros.core.optimise import (_Context, circulation_candidates,
 from ahpf_nav_ros.core.policy import FatasPolicy
 from ahpf_nav_ros.core.policy_set import policy_bytes
 from ahpf_nav_ros.core.rollout import CONVERGED, policy_field, rollout, rollout_policy
-from ahpf_nav_ros.core.safety import (BoundarySample, constraint_points, dense_check,
-                                      dense_sample, normal_derivatives, normalised_rows)
+from ahpf_nav_ros.core.safety import (BoundarySample, basis_gradients, constraint_points,
+                                      dense_check, dense_sample, normal_derivatives,
+                                      normalised_rows)
 
 
 def test_one_vortex_inside_the_block(paper_workspace, paper_circ_basis, paper_basis):
@@ -116,6 +117,9 @@ def test_normal_derivatives_and_rows_with_vortices_match_the_reference(paper_cir
     ref = np.einsum('rkd,rd->rk', basis.gradient(points), normals)
     assert fast.shape == (len(points), basis.n_sources + 1)
     np.testing.assert_allclose(fast, ref, rtol=1e-11, atol=1e-12 * np.abs(ref).max())
+    grad = basis_gradients(basis, points)
+    np.testing.assert_allclose(grad, basis.gradient(points), rtol=1e-11,
+                               atol=1e-12 * np.abs(grad).max())
     sample = BoundarySample(points, normals, fast)
     goal = np.array([1.1, 3.9])
     A, b = sample.rows(goal, 0.05)

@@ -12,8 +12,8 @@ import pytest
 from ahpf_nav_ros.core.policy import FatasPolicy
 from ahpf_nav_ros.core.rollout import (CONVERGED, LEFT_WORKSPACE, policy_field, rollout,
                                        rollout_policy)
-from ahpf_nav_ros.core.safety import (BoundarySample, constraint_points, dense_margins,
-                                      normal_derivatives, normalised_rows)
+from ahpf_nav_ros.core.safety import (BoundarySample, basis_gradients, constraint_points,
+                                      dense_margins, normal_derivatives, normalised_rows)
 
 
 def free_points(workspace, rng, count):
@@ -78,6 +78,15 @@ def test_normal_derivatives_match_the_numpy_gradient(paper_basis, paper_config):
     points, normals = constraint_points(panels, paper_config)
     fast = normal_derivatives(basis, points, normals)
     ref = np.einsum('rkd,rd->rk', basis.gradient(points), normals)
+    np.testing.assert_allclose(fast, ref, rtol=1e-11, atol=1e-12 * np.abs(ref).max())
+
+
+def test_compiled_basis_gradients_match_the_numpy_gradient(paper_workspace, paper_basis):
+    _, basis = paper_basis
+    points = free_points(paper_workspace, np.random.default_rng(2), 300)
+    fast = basis_gradients(basis, points)
+    ref = basis.gradient(points)
+    assert fast.shape == ref.shape == (len(points), len(basis), 2)
     np.testing.assert_allclose(fast, ref, rtol=1e-11, atol=1e-12 * np.abs(ref).max())
 
 

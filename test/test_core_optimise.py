@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from ahpf_nav_ros.core.optimise import (FreeGrid, _Context, _cyclic_projection,
-                                        first_fit_starts, no_progress, optimise_policy,
-                                        step_floor)
+                                        design_matrix, first_fit_starts, no_progress,
+                                        optimise_policy, step_floor)
 from ahpf_nav_ros.core.rollout import rollout_policy
 from ahpf_nav_ros.core.safety import dense_check, solve_safe
 
@@ -182,6 +182,39 @@ def test_the_first_fit_starts_each_goal_from_its_neighbours_fit(paper_workspace,
     np.testing.assert_allclose(solved['chained'].W_free, solved['min-norm'].W_free,
                                rtol=0, atol=1e-8 * np.abs(solved['min-norm'].W_free).max())
     assert solved['chained'].iterations < solved['min-norm'].iterations
+
+
+def test_fit_terms_are_the_gram_matrices_of_the_goals_designs(paper_workspace, paper_config,
+                                                              paper_basis, paper_initial,
+                                                              monkeypatch):
+    # the nine design matrices are summed into Gram matrices a chunk of cells at a time
+    # (on gen-04 they would take 6.8 GB, the grid's gradients 2.3 GB): the same terms
+    from ahpf_nav_ros.core import optimise
+
+    monkeypatch.setattr(optimise, 'FIT_CHUNK_CELLS', 97)
+    panels, _ = paper_basis
+    config = replace(paper_config, **SMALL)
+    initial, info = paper_initial[2]
+    ctx = _Context(paper_workspace, initial, panels, paper_workspace.waypoint(2), config,
+                   seed=0, constraints=info['constraints'])
+    _, res, goals_per = ctx.evaluate(initial)
+    targets, valid = ctx.targets_from_rollouts(res, goals_per)
+    assert len(np.flatnonzero(np.any(valid, axis=0))) > 3 * 97
+    fit = ctx.fit_terms(targets, valid)
+    for j, (B, c, weight, cache) in enumerate(fit):
+        assert B is None and c is None
+        cells = np.flatnonzero(valid[j])
+        # the whole design at once, from the numpy reference's gradients
+        B = design_matrix(ctx.basis, ctx.grid[cells], ctx.goals[j])
+        c = (targets[j] - ctx.base[j])[cells].ravel()
+        assert weight == 1.0 / (2 * len(cells))
+        gram, rhs = cache['gram']
+        np.testing.assert_allclose(gram, weight * (B.T @ B), rtol=0,
+                                   atol=1e-12 * np.abs(gram).max())
+        np.testing.assert_allclose(rhs, weight * (B.T @ c), rtol=0,
+                                   atol=1e-12 * np.abs(rhs).max())
+    # one escalation record for the goals of the fit
+    assert len({id(term[3]['escalation']) for term in fit}) == 1
 
 
 def test_a_fit_on_few_target_cells_is_solved_not_called_infeasible(tmp_path):

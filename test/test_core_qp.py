@@ -486,6 +486,38 @@ def test_per_goal_nnls_matches_osqp_on_random_blocks(min_norm):
     np.testing.assert_allclose(S @ exact.W_free, Y, atol=1e-9)
 
 
+@pytest.mark.parametrize('solver', ['daqp', 'nnls', 'osqp'])
+def test_a_fit_given_as_its_gram_matrix_is_the_fit_given_as_its_design(solver):
+    # large maps hand the fits their Gram matrices only (optimise._Context.fit_terms):
+    # the same problem, so the same field, by every solver
+    rng = np.random.default_rng(5)
+    n_k, n_f, n_g = 6, 5, 3
+    S = np.hstack([np.ones((n_g, 1)), rng.uniform(0, 1, (n_g, n_f - 1))])
+    designs, grams = [], []
+    for j in range(n_g):
+        A, b = feasible_problem(rng, n_k, 15)
+        B, c, weight = rng.normal(size=(20, n_k)), rng.normal(size=20), 0.5 + j
+        designs.append(GoalBlock(S[j], A, b, B, c, weight))
+        grams.append(GoalBlock(S[j], A, b, weight=weight,
+                               cache={'gram': (weight * B.T @ B, weight * B.T @ c)}))
+    assert all(blk.has_fit() for blk in grams)
+    assert not GoalBlock(S[0], designs[0].A, designs[0].b).has_fit()
+    kwargs = {'eps': 1e-9} if solver == 'osqp' else {}
+    by_design = solve_per_goal(designs, S, ridge=1e-3, min_norm=False, solver=solver,
+                               **kwargs)
+    by_gram = solve_per_goal(grams, S, ridge=1e-3, min_norm=False, solver=solver, **kwargs)
+    minimum_norm = solve_per_goal(designs, S, min_norm=True, solver='nnls')
+    scale = np.abs(by_design.W_free).max()
+    np.testing.assert_allclose(by_gram.W_free, by_design.W_free, rtol=0,
+                               atol=(1e-6 if solver == 'osqp' else 1e-10) * scale)
+    # and it is a fit, not the minimum-norm field
+    assert np.abs(by_gram.W_free - minimum_norm.W_free).max() > 1e-3 * scale
+    # the lifted form (more goals than features) takes the Gram matrices too
+    lifted = solve_policy_qp(grams, ridge=1e-3, min_norm=False, eps=1e-9)
+    lifted_ref = solve_policy_qp(designs, ridge=1e-3, min_norm=False, eps=1e-9)
+    np.testing.assert_allclose(lifted.W_free, lifted_ref.W_free, rtol=0, atol=1e-6 * scale)
+
+
 @pytest.fixture(scope='module')
 def safety_blocks(paper_workspace, paper_config, paper_basis):
     """Normalised safety rows of three RBF centres of waypoint 1 (OSQP converges there in

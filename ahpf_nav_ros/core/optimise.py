@@ -40,8 +40,9 @@ from ahpf_nav_ros.core.basis import hole_rings
 from ahpf_nav_ros.core.optimum import optimal_cost_field
 from ahpf_nav_ros.core.qp import InfeasibleError, solve_ldp_daqp
 from ahpf_nav_ros.core.rollout import rollout_policy
-from ahpf_nav_ros.core.safety import (BoundarySample, SafetyConstraints, constraint_points,
-                                      dense_check_goals, dense_sample, solve_with_cuts)
+from ahpf_nav_ros.core.safety import (BoundarySample, SafetyConstraints, basis_gradients,
+                                      constraint_points, dense_check_goals, dense_sample,
+                                      solve_with_cuts)
 
 
 def boundary_starts(workspace, count, inset=0.05):
@@ -64,6 +65,12 @@ def boundary_starts(workspace, count, inset=0.05):
             pts.append(a + inset * np.array([-t[1], t[0]]))
     pts = np.array(pts)
     return pts[workspace.contains(pts)]
+
+
+#: Grid cells per chunk of a fit term's Gram matrix: the basis gradients and design rows
+#: of 1,024 cells take 72 MB each at K = 4,424 (gen-04), where the whole grid's
+#: gradients would take 2.3 GB and the nine goals' designs about 6.8 GB.
+FIT_CHUNK_CELLS = 1024
 
 
 def design_matrix(basis, points, goal, grad=None):
@@ -256,8 +263,6 @@ class _Context:
         self.constraints = constraints.copy()
         if self.constraints.duals:
             self.constraints.duals = first_fit_starts(self.constraints.duals)
-        # basis gradients on the grid, shared by every goal's design matrix
-        self.grid_grad = self.basis.gradient(self.grid)
         self.base = [-(self.grid - g) for g in self.goals]
         self.rng = rng
         self.dense_sample = dense if dense is not None else dense_sample(self.basis, panels,
@@ -296,7 +301,8 @@ class _Context:
         c : ndarray, shape (2 P,)
             Target minus the goal term, m/s.
         """
-        B = design_matrix(self.basis, self.grid[cells], self.goals[j], self.grid_grad[cells])
+        B = design_matrix(self.basis, self.grid[cells], self.goals[j],
+                          basis_gradients(self.basis, self.grid[cells]))
         return B, (targets[j] - self.base[j])[cells].ravel()
 
     def dense(self, W):
@@ -344,19 +350,38 @@ class _Context:
         return mean, res, all_g
 
     def fit_terms(self, targets, weights_valid):
-        """Per training goal, the fit term ``(B, c, weight, cache)`` on the valid grid cells.
+        """Per training goal, the fit term on its valid grid cells, as its Gram matrix.
 
-        ``B`` is built for the valid cells only (often a third of the grid); ``cache``
-        keeps its Gram matrix across the fit's solves (:class:`.qp.GoalBlock`), and one
-        ``'escalation'`` dict shared by the goals says how far the ridge had to be
-        raised for DAQP (:func:`.qp._fit_exact`).
+        Each term is ``(None, None, weight, cache)`` with ``cache['gram'] = (weight B^T
+        B, weight B^T c)`` (:class:`.qp.GoalBlock`): the design ``B`` of a goal, two rows
+        per valid cell (often a third of the grid), is built and summed into the Gram
+        matrix a chunk of :data:`FIT_CHUNK_CELLS` cells at a time and never held whole.
+        On gen-04 the nine goals' design matrices would take about 6.8 GB, their Gram
+        matrices 1.4 GB. One ``'escalation'`` dict shared by the goals says how far the
+        ridge had to be raised for DAQP (:func:`.qp._fit_exact`).
         """
+        n_k = len(self.basis)
+        valid = [np.asarray(v, dtype=bool) for v in weights_valid]
+        grams = [np.zeros((n_k, n_k)) for _ in self.goals]
+        rhs = [np.zeros(n_k) for _ in self.goals]
+        used = np.flatnonzero(np.any(valid, axis=0))
+        for start in range(0, len(used), FIT_CHUNK_CELLS):
+            chunk = used[start:start + FIT_CHUNK_CELLS]
+            grad = basis_gradients(self.basis, self.grid[chunk])
+            for j, goal in enumerate(self.goals):
+                mine = valid[j][chunk]
+                if not mine.any():
+                    continue
+                cells = chunk[mine]
+                B = design_matrix(self.basis, self.grid[cells], goal, grad[mine])
+                grams[j] += B.T @ B
+                rhs[j] += B.T @ (targets[j] - self.base[j])[cells].ravel()
         fit = []
         escalation = {}
-        for j in range(len(self.goals)):
-            cells = np.flatnonzero(weights_valid[j])
-            B, c = self.cell_fit(j, cells, targets)
-            fit.append((B, c, 1.0 / max(2 * len(cells), 1), {'escalation': escalation}))
+        for j, v in enumerate(valid):
+            weight = 1.0 / max(2 * int(v.sum()), 1)
+            fit.append((None, None, weight, {'gram': (weight * grams[j], weight * rhs[j]),
+                                             'escalation': escalation}))
         return fit
 
     def fit(self, targets, weights_valid, warm):

@@ -106,6 +106,9 @@ class GoalBlock:
     cache : dict, optional
         Kept across solves of the same fit term (cutting rounds, margin resets, a
         larger ridge): its Gram matrix and Cholesky factors (:func:`_fit_exact`).
+        A fit term may come as ``cache['gram'] = (weight B^T B, weight B^T c)`` alone,
+        with ``B`` and ``c`` None (:func:`fit_gram`): on large maps the nine goals'
+        design matrices would not fit in memory, their Gram matrices do.
     """
 
     features: np.ndarray
@@ -115,6 +118,22 @@ class GoalBlock:
     c: np.ndarray = None
     weight: float = 1.0
     cache: dict = None
+
+    def has_fit(self):
+        """Whether the goal has a fit term (a design matrix or its Gram matrix)."""
+        return self.B is not None or (self.cache is not None and 'gram' in self.cache)
+
+
+def fit_gram(blk):
+    """``(weight B^T B, weight B^T c)`` of a goal's fit term, shapes (K, K) and (K,).
+
+    Computed from ``B`` and ``c`` the first time, into ``blk.cache`` when there is one,
+    or taken from it.
+    """
+    cache = blk.cache if blk.cache is not None else {}
+    if 'gram' not in cache:
+        cache['gram'] = (blk.weight * (blk.B.T @ blk.B), blk.weight * (blk.B.T @ blk.c))
+    return cache['gram']
 
 
 @dataclass
@@ -445,9 +464,9 @@ def _fit_exact(blk, ridge, solver, dual_start, confirm):
     # factors are computed once per term
     cache = blk.cache if blk.cache is not None else {}
     if 'gram' not in cache:
-        cache['gram'] = (blk.weight * (blk.B.T @ blk.B), blk.weight * (blk.B.T @ blk.c))
-        cache['factors'] = {}
+        cache['gram'] = fit_gram(blk)
     gram, rhs = cache['gram']
+    factors = cache.setdefault('factors', {})
     scale = float(np.trace(gram))
     escalation = cache.setdefault('escalation', {})
     # tenfold steps above the least relative ridge, as far as earlier goals needed
@@ -461,7 +480,7 @@ def _fit_exact(blk, ridge, solver, dual_start, confirm):
         try:
             y, extra = solve_lsi_gram(gram, rhs, ridge, blk.A, blk.b, solver=solver,
                                       dual_start=dual_start, confirm=confirm, info=info,
-                                      fallback=last, factors=cache['factors'],
+                                      fallback=last, factors=factors,
                                       retry_cold=False)
             break
         except SolverStalledError as exc:
@@ -489,7 +508,7 @@ def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, con
     """
     t0 = time.perf_counter()
     duals = None
-    if min_norm or blk.B is None:
+    if min_norm or not blk.has_fit():
         if solver == 'daqp':
             y, duals, iterations = solve_ldp_daqp(blk.A, blk.b, dual_start, confirm,
                                                   fallback=fallback, accept_inexact=fallback,
@@ -697,11 +716,12 @@ def solve_policy_qp(blocks, ridge=0.0, min_norm=True, warm_start=None, eps=1e-5,
     p_blocks = [sparse.identity(n_w, format='csc') * diag_w]
     q = np.zeros(n_x)
     for j, blk in enumerate(blocks):
-        if min_norm or blk.B is None:
+        if min_norm or not blk.has_fit():
             p_blocks.append(sparse.csc_matrix((n_k, n_k)))
             continue
-        p_blocks.append(sparse.csc_matrix(2.0 * blk.weight * (blk.B.T @ blk.B)))
-        q[n_w + j * n_k:n_w + (j + 1) * n_k] = -2.0 * blk.weight * (blk.B.T @ blk.c)
+        gram, rhs = fit_gram(blk)
+        p_blocks.append(sparse.csc_matrix(2.0 * gram))
+        q[n_w + j * n_k:n_w + (j + 1) * n_k] = -2.0 * rhs
     P = sparse.triu(sparse.block_diag(p_blocks, format='csc'), format='csc')
 
     # Lifting rows: y_j[k] - sum_f s_j[f] W[f, k] = 0.

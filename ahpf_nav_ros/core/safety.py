@@ -105,6 +105,23 @@ def normal_derivatives(basis, points, normals):
     return out
 
 
+def basis_gradients(basis, points):
+    """Basis gradients ``grad phi_k(p)``, shape (N, K + H, 2), 1/m (compiled).
+
+    :func:`normal_derivatives` along x and along y: the same numbers as
+    ``basis.gradient`` (the numpy reference), about six times faster on gen-12's grid,
+    and without its several (N, K) temporaries, which on a large map's grid take
+    gigabytes.
+    """
+    points = np.ascontiguousarray(points, dtype=float)
+    out = np.empty((len(points), len(basis), 2))
+    for axis in range(2):
+        direction = np.zeros((len(points), 2))
+        direction[:, axis] = 1.0
+        out[:, :, axis] = normal_derivatives(basis, points, direction)
+    return out
+
+
 class BoundarySample:
     """Boundary points with inward normals and the basis' normal derivatives there.
 
@@ -510,7 +527,8 @@ def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=Non
     constraints : SafetyConstraints
         Points (with their normal derivatives) and warm-start multipliers.
     fit : list of (B, c, weight[, cache]), optional
-        Per-goal fit terms (see :class:`GoalBlock`); None for the minimum-norm QP.
+        Per-goal fit terms (see :class:`GoalBlock`: ``B`` and ``c`` may be None when
+        ``cache['gram']`` holds their Gram matrix); None for the minimum-norm QP.
     ridge : float
     warm_start : ndarray, shape (F, K), optional
         OSQP warm start.
@@ -663,7 +681,7 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
     dense : BoundarySample
         The dense check's sample.
     fit : list of (B, c, weight[, cache]), optional
-        Per-goal fit terms; None for the minimum-norm QP.
+        Per-goal fit terms (see :func:`solve_safe`); None for the minimum-norm QP.
     warm_start : ndarray, shape (F, K), optional
     log : callable, optional
     max_rounds : int, optional
