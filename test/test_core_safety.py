@@ -80,6 +80,30 @@ def test_independent_boundary_sample_is_dense_and_on_the_boundary(paper_workspac
     np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0)
 
 
+def test_a_boundary_sample_makes_no_copy_of_its_derivatives_until_rows_are_asked():
+    # the dense check's sample (3.4 GB of derivatives on gen-04) is only multiplied;
+    # the row norms of the safety rows took a temporary as large as it, at once
+    import tracemalloc
+
+    from ahpf_nav_ros.core.safety import BoundarySample
+
+    rng = np.random.default_rng(0)
+    points, normals = rng.normal(size=(4000, 2)), np.tile([0.0, 1.0], (4000, 1))
+    D = rng.normal(size=(4000, 500))
+    tracemalloc.start()
+    try:
+        sample = BoundarySample(points, normals, D)
+        margins = sample.margins(np.zeros((3, 2)), rng.normal(size=(3, 500)))
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert margins.shape == (3, 4000)
+    assert peak < 0.1 * D.nbytes
+    # and the rows are unit rows of -D when asked for
+    A, b = sample.rows(np.array([0.5, 0.5]), 0.1)
+    np.testing.assert_allclose(A, -D / np.linalg.norm(D, axis=1)[:, None], rtol=1e-14)
+
+
 @pytest.mark.parametrize('wid', WAYPOINT_IDS)
 def test_initial_policy_passes_the_dense_check(paper_workspace, paper_config, paper_basis,
                                                paper_initial, wid):

@@ -143,7 +143,9 @@ class BoundarySample:
         self.points = np.ascontiguousarray(points, dtype=float)
         self.normals = np.ascontiguousarray(normals, dtype=float)
         self.D = np.ascontiguousarray(D, dtype=float)
-        self._row_norms = np.maximum(np.linalg.norm(self.D, axis=1), 1e-300)
+        # computed at the first rows() call: the dense check's sample never needs them,
+        # and np.linalg.norm makes a temporary as large as D (3.4 GB on gen-04)
+        self._row_norms = None
         self._unit_rows = None
 
     @classmethod
@@ -194,6 +196,8 @@ class BoundarySample:
             Required inward speed, m/s.
         """
         r2 = np.sum((self.points - goal) ** 2, axis=1)
+        if self._row_norms is None:
+            self._row_norms = np.maximum(np.linalg.norm(self.D, axis=1), 1e-300)
         scale = r2 * self._row_norms
         if self._unit_rows is None:
             # one array for every goal: a DAQP workspace keyed on it carries the working
