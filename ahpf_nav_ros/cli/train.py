@@ -104,7 +104,7 @@ def _check(workspace, config, args):
 
 def _train(workspace, config, args):
     from ahpf_nav_ros.cli.progress import Progress
-    from ahpf_nav_ros.core.pipeline import train_workspace
+    from ahpf_nav_ros.core.pipeline import WORKER_DIED, train_workspace
 
     print(f'training {workspace.name}: {len(workspace.waypoints)} waypoints, method '
           f'{config.method}, seed {args.seed}, '
@@ -134,7 +134,9 @@ def _train(workspace, config, args):
     print('Dense safety check (worst inward speed n.u on the boundary, m/s):')
     for entry in manifest['waypoints']:
         if entry.get('status') == 'failed':
-            print(f'  waypoint {entry["id"]}: FAILED, no safe policy (see below)')
+            died = entry.get('details', {}).get('kind') == WORKER_DIED
+            print(f'  waypoint {entry["id"]}: FAILED, '
+                  + ('its worker process died' if died else 'no safe policy') + ' (see below)')
             continue
         s = entry['safety']
         print(f'  waypoint {entry["id"]}: {s["worst_margin"]:+.4f} at '

@@ -10,7 +10,8 @@ process passes them on to its ``log`` and ``progress`` callbacks as they arrive.
 
 * :class:`InProcessRunner`: one waypoint after another, here.
 * :class:`ProcessRunner`: a ``ProcessPoolExecutor`` of ``jobs`` processes on this
-  machine, events through a ``multiprocessing`` queue.
+  machine, events through a ``multiprocessing`` queue; the jobs a dead worker process
+  took with it run again one at a time.
 * :class:`DaskRunner`: a Dask ``distributed`` cluster, either a running scheduler
   (``address``) or a ``LocalCluster`` it starts; one task per waypoint, retried
   (``retries``) when its worker dies, events through a ``distributed.Queue``. Each
@@ -27,6 +28,30 @@ import uuid
 
 #: A worker's event channel, set while a job runs (None: events go nowhere).
 _CHANNEL = None
+
+
+class WorkerDiedError(RuntimeError):
+    """Jobs whose worker process died, after every other job finished.
+
+    Attributes
+    ----------
+    lost : dict
+        Job key -> what happened to it (a short sentence).
+    """
+
+    def __init__(self, lost):
+        super().__init__('; '.join(f'job {key}: {why}' for key, why in lost.items()))
+        self.lost = lost
+
+
+def _report_lost(lost, on_lost):
+    """``on_lost(key, why)`` for each lost job, or raise :class:`WorkerDiedError`."""
+    if not lost:
+        return
+    if on_lost is None:
+        raise WorkerDiedError(lost)
+    for key, why in lost.items():
+        on_lost(key, why)
 
 
 def emit(event):
@@ -90,8 +115,11 @@ class InProcessRunner:
 
     name = 'in-process'
 
-    def run(self, payloads, on_event, on_result):
-        """Run every payload; ``on_result(key, outcome)`` as each finishes."""
+    def run(self, payloads, on_event, on_result, on_lost=None):
+        """Run every payload; ``on_result(key, outcome)`` as each finishes.
+
+        ``on_lost`` is never called: a job that dies here takes this process with it.
+        """
         channel = queue.Queue()
         pump = _Pump(channel, on_event, _local_get)
         try:
@@ -106,31 +134,65 @@ def _process_job(payload, channel):
 
 
 class ProcessRunner:
-    """Run the jobs in ``jobs`` local worker processes."""
+    """Run the jobs in ``jobs`` local worker processes.
 
-    def __init__(self, jobs):
+    A worker process that dies (killed by the system: most often the out-of-memory
+    killer, when several large maps' jobs run at once) breaks the whole pool, and every
+    job still running or queued in it fails with it. Those jobs run again one at a
+    time, each in a pool of its own, so the others finish, and a job that dies again
+    alone is the one reported lost.
+    """
+
+    def __init__(self, jobs, log=print):
         self.jobs = int(jobs)
+        self.log = log
         self.name = f'{self.jobs} local processes'
 
-    def run(self, payloads, on_event, on_result):
-        """Run every payload; ``on_result(key, outcome)`` as each finishes."""
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+    def run(self, payloads, on_event, on_result, on_lost=None):
+        """Run every payload; ``on_result(key, outcome)`` as each finishes.
 
+        ``on_lost(key, why)`` for a job whose worker died also when it ran alone
+        (default: raise :class:`WorkerDiedError` once the others have finished).
+        """
         # fork (the Linux default): spawn would re-import the caller's main module, which
         # breaks scripts without an ``if __name__ == '__main__'`` guard. Numba's default
         # (workqueue) threading layer is fork-safe.
         context = multiprocessing.get_context('fork')
+        lost = {}
         with context.Manager() as manager:
             channel = manager.Queue()
             pump = _Pump(channel, on_event, _local_get)
             try:
-                with ProcessPoolExecutor(max_workers=self.jobs, mp_context=context) as pool:
-                    futures = {pool.submit(_process_job, payload, channel): key
-                               for key, payload in payloads}
-                    for future in as_completed(futures):
-                        on_result(futures[future], future.result())
+                broken = self._pool(context, payloads, self.jobs, channel, on_result)
+                if broken:
+                    self.log(f'a worker process died with job(s) {", ".join(map(str, broken))}'
+                             ' running or queued: running them again one at a time')
+                for key, payload in payloads:
+                    if key in broken and self._pool(context, [(key, payload)], 1, channel,
+                                                    on_result):
+                        lost[key] = 'its worker process died, also when it ran alone'
             finally:
                 pump.stop()
+        _report_lost(lost, on_lost)
+
+    @staticmethod
+    def _pool(context, payloads, workers, channel, on_result):
+        """Run the payloads in one pool; the keys of those its broken pool lost."""
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures.process import BrokenProcessPool
+
+        broken = set()
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+            futures = {pool.submit(_process_job, payload, channel): key
+                       for key, payload in payloads}
+            for future in as_completed(futures):
+                try:
+                    outcome = future.result()
+                except BrokenProcessPool:
+                    broken.add(futures[future])
+                    continue
+                on_result(futures[future], outcome)
+        return [key for key, _ in payloads if key in broken]
 
 
 def _dask_get(source, timeout):
@@ -167,11 +229,17 @@ class DaskRunner:
         self.name = f'Dask scheduler {address}' if address else \
             f'Dask LocalCluster of {self.workers} workers'
 
-    def run(self, payloads, on_event, on_result):
-        """Run every payload; ``on_result(key, outcome)`` as each finishes."""
-        from distributed import Client, LocalCluster, Queue, as_completed
+    def run(self, payloads, on_event, on_result, on_lost=None):
+        """Run every payload; ``on_result(key, outcome)`` as each finishes.
+
+        ``on_lost(key, why)`` for a task whose workers died on every try (Dask's
+        ``KilledWorker``; default: raise :class:`WorkerDiedError` once the others have
+        finished).
+        """
+        from distributed import Client, KilledWorker, LocalCluster, Queue, as_completed
 
         cluster = None
+        lost = {}
         if self.address:
             client = Client(self.address, timeout='30s')
         else:
@@ -196,7 +264,12 @@ class DaskRunner:
                                            f'{uuid.uuid4().hex[:8]}')
                     futures[future] = key
                 for future in as_completed(futures):
-                    on_result(futures[future], future.result())
+                    try:
+                        outcome = future.result()
+                    except KilledWorker:
+                        lost[futures[future]] = 'its Dask worker died on every try'
+                        continue
+                    on_result(futures[future], outcome)
             finally:
                 # let the last events arrive before the queue goes away
                 time.sleep(0.2)
@@ -205,6 +278,7 @@ class DaskRunner:
             client.close()
             if cluster is not None:
                 cluster.close()
+        _report_lost({key: lost[key] for key, _ in payloads if key in lost}, on_lost)
 
 
 def make_runner(jobs=1, scheduler=None, dask_local=False, log=print):
@@ -225,5 +299,5 @@ def make_runner(jobs=1, scheduler=None, dask_local=False, log=print):
     if jobs > 1 and dask_local:
         return DaskRunner(None, workers=jobs, log=log)
     if jobs > 1:
-        return ProcessRunner(jobs)
+        return ProcessRunner(jobs, log=log)
     return InProcessRunner()

@@ -247,6 +247,27 @@ def _train_job(ws_dict, wid, cfg_dict, seed):
             'info': info}
 
 
+#: ``details['kind']`` of a waypoint whose worker process died (not a safety verdict).
+WORKER_DIED = 'worker died'
+
+
+def _lost_message(wid, why):
+    """The error line of a waypoint whose worker died (see :mod:`.executors`)."""
+    return (f'waypoint {wid}: {why}: killed by the system, most often for lack of '
+            'memory (large maps hold gigabytes per job, docs/performance.md); the other '
+            'waypoints are kept: train it again with fewer --jobs or more memory')
+
+
+def _lost_training(wid, why):
+    return {'status': FAILED, 'error': _lost_message(wid, why),
+            'details': {'kind': WORKER_DIED}, 'time_s': 0.0}
+
+
+def _lost_check(wid, why):
+    return {'id': wid, 'feasible': False, 'error': _lost_message(wid, why),
+            'details': {'kind': WORKER_DIED}, 'time_s': 0.0}
+
+
 def _check_job(ws_dict, wid, cfg_dict):
     """A waypoint's feasibility step as a worker runs it."""
     return check_waypoint(Workspace.from_dict(ws_dict), wid, TrainingConfig(**cfg_dict),
@@ -257,8 +278,12 @@ def _threads(jobs):
     return max(1, (os.cpu_count() or 1) // max(1, jobs))
 
 
-def _run(workspace, job, ids, args, jobs, scheduler, log, progress, dask_local=False):
-    """Run ``job(ws_dict, wid, *args)`` for every id on the chosen runner."""
+def _run(workspace, job, ids, args, jobs, scheduler, log, progress, dask_local=False,
+         lost=None):
+    """Run ``job(ws_dict, wid, *args)`` for every id on the chosen runner.
+
+    ``lost(wid, why)`` gives the outcome of a waypoint whose worker died (and logs it).
+    """
     runner = make_runner(jobs, scheduler, dask_local=dask_local, log=log)
     ws_dict = workspace.to_dict()
     payloads = [(wid, {'fn': job, 'args': (ws_dict, wid) + tuple(args),
@@ -271,7 +296,11 @@ def _run(workspace, job, ids, args, jobs, scheduler, log, progress, dask_local=F
         elif progress is not None:
             progress(event)
 
-    runner.run(payloads, on_event, results.__setitem__)
+    def on_lost(wid, why):
+        results[wid] = lost(wid, why)
+        log(f'[waypoint {wid}] FAILED: {results[wid]["error"]}')
+
+    runner.run(payloads, on_event, results.__setitem__, on_lost=on_lost)
     return results, runner.name
 
 
@@ -285,7 +314,7 @@ def check_workspace(workspace, config=None, jobs=1, scheduler=None, log=_print):
     """
     config = config or workspace.training_config
     results, _ = _run(workspace, _check_job, workspace.waypoint_ids, (config.to_dict(),),
-                      jobs, scheduler, log, None)
+                      jobs, scheduler, log, None, lost=_lost_check)
     return [results[wid] for wid in workspace.waypoint_ids]
 
 
@@ -360,7 +389,7 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
     outcomes, where = {}, 'nothing to train'
     if todo:
         outcomes, where = _run(workspace, _train_job, todo, (config.to_dict(), seed), jobs,
-                               scheduler, log, progress, dask_local)
+                               scheduler, log, progress, dask_local, lost=_lost_training)
     train_time = time.perf_counter() - t0
 
     initial, final, entries, blobs = {}, {}, [], {}

@@ -1,0 +1,90 @@
+"""Local worker processes that die: the other jobs finish, and nothing is lost.
+
+Real processes killed with SIGKILL (what the out-of-memory killer sends), real
+training of the paper map (safe initial policies only), real files.
+"""
+
+import os
+import signal
+
+import pytest
+
+from ahpf_nav_ros.core import pipeline
+from ahpf_nav_ros.core.executors import ProcessRunner, WorkerDiedError
+from ahpf_nav_ros.core.policy_set import PolicySet
+
+
+def _job(key, marker_dir):
+    """Key 2 dies every time it runs, key 3 the first time only; the others answer."""
+    marker = os.path.join(marker_dir, f'ran-{key}')
+    first = not os.path.exists(marker)
+    open(marker, 'w').close()
+    if key == 2 or (key == 3 and first):
+        os.kill(os.getpid(), signal.SIGKILL)
+    return 10 * key
+
+
+def _payloads(keys, marker_dir):
+    return [(k, {'fn': _job, 'args': (k, str(marker_dir)), 'threads': 1}) for k in keys]
+
+
+def test_jobs_a_dead_worker_took_with_it_run_again_alone(tmp_path):
+    results, lost, lines = {}, {}, []
+    runner = ProcessRunner(2, log=lines.append)
+    runner.run(_payloads([1, 2, 4], tmp_path), lambda e: None, results.__setitem__,
+               on_lost=lost.__setitem__)
+    # 2 died in the pool and again alone; 1 and 4 answered, in the pool or alone
+    assert results == {1: 10, 4: 40}
+    assert list(lost) == [2] and 'also when it ran alone' in lost[2]
+    assert len(lines) == 1 and 'died' in lines[0]
+
+
+def test_a_job_that_died_once_answers_when_it_runs_alone(tmp_path):
+    results, lost = {}, {}
+    ProcessRunner(2, log=lambda m: None).run(_payloads([1, 3], tmp_path), lambda e: None,
+                                             results.__setitem__, on_lost=lost.__setitem__)
+    assert results == {1: 10, 3: 30} and lost == {}
+
+
+def test_without_a_handler_a_lost_job_raises_after_the_others_finish(tmp_path):
+    results = {}
+    with pytest.raises(WorkerDiedError) as info:
+        ProcessRunner(2, log=lambda m: None).run(_payloads([2, 5], tmp_path), lambda e: None,
+                                                 results.__setitem__)
+    assert list(info.value.lost) == [2]
+    assert results == {5: 50}
+
+
+def test_a_waypoint_whose_worker_dies_is_recorded_failed_and_the_others_written(
+        paper_workspace, paper_config, tmp_path, monkeypatch):
+    from dataclasses import replace
+
+    config = replace(paper_config, method='initial')
+    real = pipeline.train_waypoint
+
+    def dies_on_2(workspace, wid, *args, **kwargs):
+        if wid == 2:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return real(workspace, wid, *args, **kwargs)
+
+    # the workers are forked from this process, so they train with the patched function
+    monkeypatch.setattr(pipeline, 'train_waypoint', dies_on_2)
+    lines = []
+    out = tmp_path / 'p'
+    policy_set = pipeline.train_workspace(paper_workspace, out, config=config, jobs=2,
+                                          log=lines.append)
+    manifest = PolicySet.load(out).manifest
+    assert manifest['failed_waypoints'] == [2]
+    entry = next(e for e in manifest['waypoints'] if e['id'] == 2)
+    assert entry['details']['kind'] == pipeline.WORKER_DIED
+    assert 'worker process died' in entry['error'] and '--jobs' in entry['error']
+    assert policy_set.waypoint_ids == [1, 3, 4] and 2 in policy_set.failed
+    assert any('[waypoint 2] FAILED' in line for line in lines)
+    # a run without the fault trains waypoint 2 only and reuses the others
+    monkeypatch.setattr(pipeline, 'train_waypoint', real)
+    lines.clear()
+    again = pipeline.train_workspace(paper_workspace, out, config=config, jobs=2,
+                                     log=lines.append)
+    assert again.waypoint_ids == [1, 2, 3, 4]
+    assert PolicySet.load(out).manifest['failed_waypoints'] == []
+    assert sum('up to date, reused' in line for line in lines) == 3
