@@ -159,17 +159,24 @@ def test_eikonal_warm_start_fits_the_optimal_field_safely(paper_workspace, paper
     assert dense_check(policy, panels, wp, config).passed
 
 
-def test_the_first_fit_starts_each_goal_from_its_neighbours_fit(paper_workspace,
-                                                                paper_config, paper_basis,
-                                                                paper_initial):
-    # the same exact solution, in fewer DAQP iterations than from the minimum-norm
-    # multipliers, whose active sets are about half the fit's
+def _waypoint_2_rollouts(paper_workspace, paper_config, paper_basis, paper_initial):
+    """The optimiser's context of waypoint 2 and one evaluation of its initial policy."""
     panels, _ = paper_basis
     config = replace(paper_config, **SMALL)
     initial, info = paper_initial[2]
     ctx = _Context(paper_workspace, initial, panels, paper_workspace.waypoint(2), config,
                    seed=0, constraints=info['constraints'])
     _, res, goals_per = ctx.evaluate(initial)
+    return ctx, initial, info, config, res, goals_per
+
+
+def test_the_first_fit_starts_each_goal_from_its_neighbours_fit(paper_workspace,
+                                                                paper_config, paper_basis,
+                                                                paper_initial):
+    # the same exact solution, in fewer DAQP iterations than from the minimum-norm
+    # multipliers, whose active sets are about half the fit's
+    ctx, initial, info, config, res, goals_per = _waypoint_2_rollouts(
+        paper_workspace, paper_config, paper_basis, paper_initial)
     fit = ctx.fit_terms(*ctx.targets_from_rollouts(res, goals_per))
     solved = {}
     for name, duals in (('min-norm', info['constraints'].duals),
@@ -192,12 +199,8 @@ def test_fit_terms_are_the_gram_matrices_of_the_goals_designs(paper_workspace, p
     from ahpf_nav_ros.core import optimise
 
     monkeypatch.setattr(optimise, 'FIT_CHUNK_CELLS', 97)
-    panels, _ = paper_basis
-    config = replace(paper_config, **SMALL)
-    initial, info = paper_initial[2]
-    ctx = _Context(paper_workspace, initial, panels, paper_workspace.waypoint(2), config,
-                   seed=0, constraints=info['constraints'])
-    _, res, goals_per = ctx.evaluate(initial)
+    ctx, _, _, _, res, goals_per = _waypoint_2_rollouts(paper_workspace, paper_config,
+                                                        paper_basis, paper_initial)
     targets, valid = ctx.targets_from_rollouts(res, goals_per)
     assert len(np.flatnonzero(np.any(valid, axis=0))) > 3 * 97
     fit = ctx.fit_terms(targets, valid)
