@@ -228,6 +228,9 @@ def train_and_judge(entry, args, row, config):
     per_wp = list((manifest.get('timings') or {}).get('per_waypoint_s', {}).values())
     row['s_per_waypoint'] = float(np.mean(per_wp)) if per_wp else math.nan
     row['s_per_waypoint_max'] = float(np.max(per_wp)) if per_wp else math.nan
+    peaks = [e['stats']['peak_memory_gb'] for e in entries
+             if e.get('stats', {}).get('peak_memory_gb')]
+    row['peak_memory_gb'] = max(peaks) if peaks else math.nan
 
     ids, costs = policy_set.transition_costs('final')
     centres = {wp.id: np.asarray(wp.center, dtype=float) for wp in ws.waypoints}
@@ -283,6 +286,8 @@ def bench_map(name, args, cache):
         margins = [c['dense_worst_margin'] for c in check if c['feasible']]
         row['worst_margin'] = min(margins) if margins and not failed else math.nan
         row['s_per_waypoint'] = float(np.mean([c['time_s'] for c in check]))
+        peaks = [c['peak_memory_gb'] for c in check if c.get('peak_memory_gb')]
+        row['peak_memory_gb'] = max(peaks) if peaks else math.nan
         for c in check:
             # a failure's error already starts with 'waypoint N:'
             log(f'[{name}] ' + (f'waypoint {c["id"]}: feasible, dense worst '

@@ -39,6 +39,7 @@ def test_check_run_gives_a_row_per_map_and_records_failures(tmp_path, capsys):
     rows = json.loads(out.read_text())['rows']
     assert rows[0]['panels'] > 0 and rows[0]['holes'] == 1
     assert rows[0]['feasible'] is True
+    assert 0.1 < rows[0]['peak_memory_gb'] < 50
     assert rows[1]['feasible'] is False
 
 

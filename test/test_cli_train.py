@@ -10,6 +10,7 @@ import contextlib
 import io
 import json
 import math
+import re
 
 import pytest
 import yaml
@@ -107,6 +108,9 @@ def test_check_passes_on_the_paper_map(tmp_path, capsys):
     assert train.main([PAPER_YAML, '--check']) == 0
     out = capsys.readouterr().out
     assert '4 of 4 waypoints feasible' in out
+    # each waypoint says how much memory its check took, which a job needs
+    peaks = [float(p) for p in re.findall(r'peak memory ([0-9.]+) GB', out)]
+    assert len(peaks) == 4 and all(0.1 < p < 50 for p in peaks)
 
 
 def test_usage_errors_exit_2(hard_yaml, capsys):

@@ -252,7 +252,15 @@ def test_first_run_logged_training(paper_policy_dir):
     for wid in (1, 2, 3, 4):
         assert not any(line == f'[waypoint {wid}] up to date, reused' for line in lines)
         assert any(line.startswith(f'[waypoint {wid}] done in') and '(passed)' in line
-                   for line in lines)
+                   and 'GB' in line for line in lines)
+
+
+def test_the_manifest_records_each_waypoints_peak_memory(paper_policy_dir):
+    # what each of --jobs N needs, at least (the interpreter and its libraries alone
+    # take over 100 MB)
+    policy_set = PolicySet.load(paper_policy_dir[0])
+    peaks = [e['stats']['peak_memory_gb'] for e in policy_set.manifest['waypoints']]
+    assert len(peaks) == 4 and all(0.1 < p < 50 for p in peaks)
 
 
 # ---------------------------------------------------------------- failed waypoints

@@ -94,7 +94,9 @@ def _check(workspace, config, args):
                   f'{min(r["margins"]):.4f}-{max(r["margins"]):.4f} m/s, dense worst '
                   f'{r["dense_worst_margin"]:+.4f} m/s, {r["panels"]} panels'
                   + (f' after {r["refinements"]} refinement(s)' if r['refinements'] else '')
-                  + f' ({r["time_s"]:.1f} s)')
+                  + f' ({r["time_s"]:.1f} s'
+                  + (f', peak memory {r["peak_memory_gb"]:.1f} GB'
+                     if r.get('peak_memory_gb') else '') + ')')
         else:
             bad += 1
             print(f'train_policies: {r["error"]}', file=sys.stderr)

@@ -22,6 +22,7 @@ import datetime
 import hashlib
 import json
 import os
+import sys
 import time
 from dataclasses import replace
 
@@ -45,6 +46,21 @@ from ahpf_nav_ros.core.workspace import Workspace
 def _hash_json(value):
     text = json.dumps(value, sort_keys=True, separators=(',', ':'))
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+def peak_memory_gb():
+    """The peak resident memory of this process so far, GB (None where unknown).
+
+    A worker process trains or checks one waypoint after another, so after a waypoint
+    this is at least what that waypoint needed: what each of ``--jobs N`` must have.
+    """
+    try:
+        import resource
+    except ImportError:     # not on this platform
+        return None
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    # kilobytes on Linux, bytes on macOS
+    return peak / (1e9 if sys.platform == 'darwin' else 1e6)
 
 
 def _print(message):
@@ -183,8 +199,10 @@ def _train_waypoint(workspace, wid, config, seed, log, progress):
         info['fell_back_to_initial'] = True
     info['safety'] = report.to_dict()
     info['time_s'] = time.perf_counter() - t0
+    info['peak_memory_gb'] = peak_memory_gb()
     log(f'[waypoint {wid}] done in {info["time_s"]:.1f} s, dense worst margin '
-        f'{report.worst_margin:+.4f} m/s ({"passed" if report.passed else "FAILED"})')
+        f'{report.worst_margin:+.4f} m/s ({"passed" if report.passed else "FAILED"})'
+        + _memory_text(info['peak_memory_gb']))
     if progress:
         progress(total, total, 'done')
     return initial, final, info
@@ -202,7 +220,8 @@ def check_waypoint(workspace, wid, config, log=_print):
     -------
     dict
         ``id``, ``feasible``, ``panels``, ``margins`` (per training goal, m/s, after any
-        backoff), ``dense_worst_margin`` (m/s), ``refinements``, ``time_s``, and
+        backoff), ``dense_worst_margin`` (m/s), ``refinements``, ``time_s``,
+        ``peak_memory_gb`` (:func:`peak_memory_gb`), and
         ``error`` / ``details`` when infeasible.
     """
     with threadpool_limits(limits=1, user_api='blas'):
@@ -217,7 +236,12 @@ def check_waypoint(workspace, wid, config, log=_print):
                        dense_worst_margin=info['safety']['worst_margin'],
                        refinements=refinements)
         out['time_s'] = time.perf_counter() - t0
+        out['peak_memory_gb'] = peak_memory_gb()
         return out
+
+
+def _memory_text(peak):
+    return '' if peak is None else f', peak memory {peak:.1f} GB'
 
 
 def _event_log(wid):
