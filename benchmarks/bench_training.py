@@ -5,7 +5,8 @@ here so the boundary grows in steps: 8 x 6 m with 2 racks (~30 m of boundary) up
 30 x 50 m warehouse with 16 racks (~500 m, 16 holes). One waypoint per site (the first,
 in an aisle) is trained with the trainer's defaults; the table gives the panels, the
 time of the safe initial policy (basis, QP, cutting planes), of the optimiser, the
-improvement rounds it ran, and the worst dense margin, so it says which part grows how.
+improvement rounds it ran, the worst dense margin and the peak memory (the process's,
+sites smallest first), so it says which part grows how.
 
     .venv/bin/python benchmarks/bench_training.py                     # every size
     .venv/bin/python benchmarks/bench_training.py --sizes 30,70 --method initial
@@ -106,7 +107,9 @@ def row(size, ws, info, initial, total):
             'optimise_s': total - initial, 'total_s': total,
             # improvement rounds run (the stop rule decides how many)
             'rounds': None if history is None else sum(h['iteration'] > 0 for h in history),
-            'margin': info['safety']['worst_margin']}
+            'margin': info['safety']['worst_margin'],
+            # the process's peak so far (sites run smallest first: this site's)
+            'peak_gb': info.get('peak_memory_gb')}
 
 
 #: (row key, title, format spec); each column is as wide as its title
@@ -115,7 +118,7 @@ COLUMNS = (('nominal_m', 'nominal', 'd'), ('boundary_m', 'boundary m', '.1f'),
            ('initial_s', 'initial s', '.1f'), ('rollouts_s', 'rollouts s', '.1f'),
            ('fits_s', 'fits s', '.1f'), ('optimise_s', 'optimise s', '.1f'),
            ('total_s', 'total s', '.1f'), ('rounds', 'rounds', 'd'),
-           ('margin', 'margin m/s', '+.4f'))
+           ('margin', 'margin m/s', '+.4f'), ('peak_gb', 'peak GB', '.2f'))
 
 
 def format_row(values):
@@ -138,7 +141,8 @@ def main(argv=None):
                         help='profile each site: statistics to PREFIX_<size>.prof, and the '
                              'costliest functions printed')
     args = parser.parse_args(argv)
-    sizes = [int(s) for s in args.sizes.split(',')]
+    # smallest first: a row's peak memory is the process's so far, so the site's own
+    sizes = sorted(int(s) for s in args.sizes.split(','))
     config = TrainingConfig() if args.method is None else TrainingConfig(method=args.method)
     # compile the kernels outside the timings, the rollouts' too (about 13 s, which an
     # initial-only warm-up left in the first site's optimiser time)

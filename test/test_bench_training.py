@@ -24,6 +24,8 @@ def test_the_30_m_site_is_timed_profiled_and_written(tmp_path, capsys):
     assert row['margin'] > 0
     # the improvement rounds run, within the configured most
     assert 1 <= row['rounds'] <= TrainingConfig().iterations
+    # the process's peak memory, which the interpreter and its libraries alone exceed
+    assert 0.1 < row['peak_gb'] < 50
     assert BENCH['format_row'](row) in printed
     # the profile holds the training itself, and its table was printed
     stats = pstats.Stats(prefix + '_30.prof')
