@@ -77,7 +77,7 @@ def test_a_waypoint_whose_worker_dies_is_recorded_failed_and_the_others_written(
     assert manifest['failed_waypoints'] == [2]
     entry = next(e for e in manifest['waypoints'] if e['id'] == 2)
     assert entry['details']['kind'] == pipeline.WORKER_DIED
-    assert 'worker process died' in entry['error'] and '--jobs' in entry['error']
+    assert 'worker process died' in entry['error'] and 'more memory' in entry['error']
     assert policy_set.waypoint_ids == [1, 3, 4] and 2 in policy_set.failed
     assert any('[waypoint 2] FAILED' in line for line in lines)
     # a run without the fault trains waypoint 2 only and reuses the others

@@ -279,7 +279,8 @@ def _lost_message(wid, why):
     """The error line of a waypoint whose worker died (see :mod:`.executors`)."""
     return (f'waypoint {wid}: {why}: killed by the system, most often for lack of '
             'memory (large maps hold gigabytes per job, docs/performance.md); the other '
-            'waypoints are kept: train it again with fewer --jobs or more memory')
+            'waypoints are kept: train it again where it has more memory '
+            '(--waypoints, fewer jobs beside it)')
 
 
 def _lost_training(wid, why):
