@@ -1,5 +1,6 @@
 """An interrupted training run leaves the previous policy directory loadable."""
 
+import json
 import os
 import shutil
 from dataclasses import replace
@@ -30,7 +31,16 @@ def test_interrupt_before_commit_keeps_the_old_directory(
         train_workspace(paper_workspace, work, config=replace(paper_config, method='initial'),
                         seed=99, log=interrupt)
     after = {p.name: p.read_bytes() for p in work.iterdir() if p.is_file()}
-    assert after == before
+    # the old files as they were; beside them what the run finished, for the next run:
+    # the checkpoint and the policy files it names (the same bytes as the old ones here,
+    # as the seed does not change an initial policy, so the same content-named files)
+    assert {name: after[name] for name in before} == before
+    from ahpf_nav_ros.core.pipeline import CHECKPOINT
+
+    saved = json.loads(after[CHECKPOINT])
+    assert [e['id'] for e in saved['waypoints']] == [1, 2, 3, 4]
+    assert set(after) == set(before) | {CHECKPOINT}
+    assert {e[key] for e in saved['waypoints'] for key in ('file', 'initial_file')} <= set(after)
     reloaded = PolicySet.load(work)
     pts = np.random.default_rng(1).uniform(0.2, 4.8, (50, 2))
     goal = paper_workspace.waypoint(2).center

@@ -247,6 +247,47 @@ def test_rerun_retrains_only_the_requested_waypoint(policy_copy, paper_workspace
     PolicySet.load(policy_copy)
 
 
+def test_an_interrupted_run_keeps_the_waypoints_it_finished(paper_workspace, paper_config,
+                                                            paper_policy_dir, tmp_path,
+                                                            monkeypatch):
+    # hours per waypoint on a large map: a run stopped at waypoint 3 (Ctrl-C here; a
+    # killed process the same) leaves waypoints 1 and 2 for the next run, and the
+    # manifest, the commit, untouched
+    from ahpf_nav_ros.core import pipeline
+
+    config = replace(paper_config, method='initial')
+    real = pipeline.train_waypoint
+
+    def interrupted_at_3(workspace, wid, *args, **kwargs):
+        if wid == 3:
+            raise KeyboardInterrupt
+        return real(workspace, wid, *args, **kwargs)
+
+    monkeypatch.setattr(pipeline, 'train_waypoint', interrupted_at_3)
+    out = tmp_path / 'p'
+    with pytest.raises(KeyboardInterrupt):
+        train_workspace(paper_workspace, out, config=config, jobs=1, log=lambda m: None)
+    assert not (out / MANIFEST).exists()
+    saved = json.loads((out / pipeline.CHECKPOINT).read_text())
+    assert [e['id'] for e in saved['waypoints']] == [1, 2]
+    monkeypatch.setattr(pipeline, 'train_waypoint', real)
+    lines = []
+    policy_set = train_workspace(paper_workspace, out, config=config, jobs=1,
+                                 log=lines.append)
+    assert policy_set.waypoint_ids == [1, 2, 3, 4]
+    for wid in (1, 2):
+        assert f'[waypoint {wid}] finished by an interrupted run, reused' in lines
+        assert not any(line.startswith(f'[waypoint {wid}] done in') for line in lines)
+    assert not (out / pipeline.CHECKPOINT).exists()
+    # the same files as one uninterrupted run with these settings
+    files = {e['id']: (e['file'], e['initial_file'])
+             for e in policy_set.manifest['waypoints']}
+    assert files == {e['id']: (e['file'], e['initial_file'])
+                     for e in paper_policy_dir[1].manifest['waypoints']}
+    assert sorted(os.listdir(out)) == sorted([MANIFEST] + [f for pair in files.values()
+                                                           for f in pair])
+
+
 def test_first_run_logged_training(paper_policy_dir):
     _, _, lines = paper_policy_dir
     for wid in (1, 2, 3, 4):

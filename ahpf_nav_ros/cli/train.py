@@ -122,8 +122,9 @@ def _train(workspace, config, args):
                                      dask_local=args.dask)
     except KeyboardInterrupt:
         progress.close()
-        print('train_policies: interrupted; the policy directory was left as it was',
-              file=sys.stderr)
+        print('train_policies: interrupted; the manifest was left as it was, and the '
+              'waypoints finished are kept (checkpoint.json): a run with the same settings '
+              'reuses them', file=sys.stderr)
         return 130
     progress.close()
     manifest = policy_set.manifest

@@ -304,10 +304,11 @@ def _threads(jobs):
 
 
 def _run(workspace, job, ids, args, jobs, scheduler, log, progress, dask_local=False,
-         lost=None):
+         lost=None, on_outcome=None):
     """Run ``job(ws_dict, wid, *args)`` for every id on the chosen runner.
 
-    ``lost(wid, why)`` gives the outcome of a waypoint whose worker died (and logs it).
+    ``lost(wid, why)`` gives the outcome of a waypoint whose worker died (and logs it);
+    ``on_outcome(wid, outcome)`` is called as each job's outcome arrives.
     """
     runner = make_runner(jobs, scheduler, dask_local=dask_local, log=log)
     ws_dict = workspace.to_dict()
@@ -321,11 +322,16 @@ def _run(workspace, job, ids, args, jobs, scheduler, log, progress, dask_local=F
         elif progress is not None:
             progress(event)
 
+    def on_result(wid, outcome):
+        results[wid] = outcome
+        if on_outcome is not None:
+            on_outcome(wid, outcome)
+
     def on_lost(wid, why):
         results[wid] = lost(wid, why)
         log(f'[waypoint {wid}] FAILED: {results[wid]["error"]}')
 
-    runner.run(payloads, on_event, results.__setitem__, on_lost=on_lost)
+    runner.run(payloads, on_event, on_result, on_lost=on_lost)
     return results, runner.name
 
 
@@ -341,6 +347,37 @@ def check_workspace(workspace, config=None, jobs=1, scheduler=None, log=_print):
     results, _ = _run(workspace, _check_job, workspace.waypoint_ids, (config.to_dict(),),
                       jobs, scheduler, log, None, lost=_lost_check)
     return [results[wid] for wid in workspace.waypoint_ids]
+
+
+#: Waypoints a run has finished so far, for a later run if this one is interrupted
+#: (killed, Ctrl-C): ``{'settings_hash', 'waypoints': [manifest entries]}``, their
+#: policy files beside it. Removed once the manifest holds them.
+CHECKPOINT = 'checkpoint.json'
+
+
+def _read_checkpoint(out_dir):
+    try:
+        with open(os.path.join(out_dir, CHECKPOINT), encoding='utf-8') as stream:
+            return json.load(stream)
+    except (OSError, ValueError):
+        return None
+
+
+def _trained_entry(wid, outcome):
+    """A trained waypoint's manifest entry, its two policies and their files' bytes."""
+    init_pol = FatasPolicy.from_arrays(outcome['initial'])
+    final_pol = FatasPolicy.from_arrays(outcome['final'])
+    info = outcome['info']
+    entry = {'id': wid, 'status': 'trained', 'safety': info['safety'], 'stats': info}
+    blobs = {}
+    for key, pol in (('', final_pol), ('initial_', init_pol)):
+        data = policy_bytes(pol)
+        sha = hashlib.sha256(data).hexdigest()
+        name = waypoint_file(wid, initial=bool(key), digest=sha)
+        blobs[name] = data
+        entry[f'{key}file'] = name
+        entry[f'{key}sha256'] = sha
+    return entry, init_pol, final_pol, blobs
 
 
 def _reusable(out_dir, manifest, settings_hash):
@@ -405,19 +442,45 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
     except Exception:  # noqa: BLE001 - any unreadable old manifest just means retrain
         old = None
     reuse = _reusable(out_dir, old, settings_hash)
+    # what an interrupted run with the same settings had finished
+    resumed = {wid: entry for wid, entry in
+               _reusable(out_dir, _read_checkpoint(out_dir), settings_hash).items()
+               if wid not in reuse}
+    reuse.update(resumed)
     ids = workspace.waypoint_ids
     todo = [wid for wid in ids if wid not in reuse or (waypoints and wid in waypoints)]
     for wid in ids:
         if wid not in todo:
-            log(f'[waypoint {wid}] up to date, reused')
+            log(f'[waypoint {wid}] ' + ('finished by an interrupted run, reused'
+                                        if wid in resumed else 'up to date, reused'))
+    finished = {wid: e for wid, e in resumed.items() if wid not in todo}
+    trained_now = {}
+
+    def checkpoint(wid, outcome):
+        # a long run (hours per waypoint on large maps) keeps what it has finished: the
+        # policy files (named by their content, so no current file is overwritten)
+        # and the checkpoint, written atomically; the manifest waits for the end
+        if outcome['status'] == FAILED:
+            return
+        entry, init_pol, final_pol, blobs = _trained_entry(wid, outcome)
+        for name, data in blobs.items():
+            atomic_write(os.path.join(out_dir, name), data)
+        finished[wid] = entry
+        trained_now[wid] = (entry, init_pol, final_pol)
+        atomic_write(os.path.join(out_dir, CHECKPOINT),
+                     json.dumps({'settings_hash': settings_hash,
+                                 'waypoints': list(finished.values())},
+                                allow_nan=False).encode())
+
     t0 = time.perf_counter()
     outcomes, where = {}, 'nothing to train'
     if todo:
         outcomes, where = _run(workspace, _train_job, todo, (config.to_dict(), seed), jobs,
-                               scheduler, log, progress, dask_local, lost=_lost_training)
+                               scheduler, log, progress, dask_local, lost=_lost_training,
+                               on_outcome=checkpoint)
     train_time = time.perf_counter() - t0
 
-    initial, final, entries, blobs = {}, {}, [], {}
+    initial, final, entries = {}, {}, []
     for wid in ids:
         outcome = outcomes.get(wid)
         if outcome is not None and outcome['status'] == FAILED:
@@ -426,17 +489,7 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
                             'stats': {'time_s': outcome['time_s']}})
             continue
         if outcome is not None:
-            init_pol = FatasPolicy.from_arrays(outcome['initial'])
-            final_pol = FatasPolicy.from_arrays(outcome['final'])
-            info = outcome['info']
-            entry = {'id': wid, 'status': 'trained', 'safety': info['safety'], 'stats': info}
-            for key, pol in (('', final_pol), ('initial_', init_pol)):
-                data = policy_bytes(pol)
-                sha = hashlib.sha256(data).hexdigest()
-                name = waypoint_file(wid, initial=bool(key), digest=sha)
-                blobs[name] = data
-                entry[f'{key}file'] = name
-                entry[f'{key}sha256'] = sha
+            entry, init_pol, final_pol = trained_now[wid]
         else:
             entry = dict(reuse[wid], status='trained')
             init_pol = load_policy_file(os.path.join(out_dir, entry['initial_file']),
@@ -482,16 +535,19 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
                                        for w, o in outcomes.items()}},
         'safety_passed': all(e['safety']['passed'] for e in entries if 'safety' in e),
     }
-    _commit(out_dir, blobs, manifest)
+    _commit(out_dir, manifest)
+    try:
+        os.unlink(os.path.join(out_dir, CHECKPOINT))
+    except FileNotFoundError:
+        pass
     log(f'wrote {out_dir} ({len(trained)} of {len(ids)} waypoints trained'
         + (f', failed: {failed}' if failed else '') + f', {train_time:.1f} s training)')
     return PolicySet.load(out_dir)
 
 
-def _commit(out_dir, blobs, manifest):
-    """Write new policy files, then the manifest (the commit), then drop stale files."""
-    for name, data in blobs.items():
-        atomic_write(os.path.join(out_dir, name), data)
+def _commit(out_dir, manifest):
+    """Write the manifest (the commit; the policy files it names are written already),
+    then drop stale files."""
     write_manifest(out_dir, manifest)
     keep = {e.get(k) for e in manifest['waypoints'] for k in ('file', 'initial_file')}
     for name in os.listdir(out_dir):
