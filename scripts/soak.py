@@ -309,9 +309,25 @@ class Soak:
         with self.lock:
             self.mode = None
 
+    def planner_listening(self, timeout=20.0):
+        """Wait (bounded) until a ``planner_node`` subscribes to ``goal_pose``.
+
+        A planner just restarted takes seconds to be discovered on a loaded machine; a
+        spam sent before then reaches no planner (a CI run beside three heavy jobs
+        counted no rejected goal).
+        """
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            infos = self.node.get_subscriptions_info_by_topic('/goal_pose')
+            if any(info.node_name == 'planner_node' for info in infos):
+                return True
+            time.sleep(0.1)
+        return False
+
     def spam(self, seconds=2.0):
         from ahpf_nav_ros.ros import conversions
 
+        self.planner_listening()
         failed = self.centres[FAILED_WAYPOINT]
         bad = [(math.nan, 1.0), (failed[0] + 0.05, failed[1]), (2.5, 1.0)]
         end = time.monotonic() + seconds
