@@ -463,9 +463,7 @@ def _fit_exact(blk, ridge, solver, dual_start, confirm):
     # fit term is solved again after cuts and margin resets: the Gram matrix and the
     # factors are computed once per term
     cache = blk.cache if blk.cache is not None else {}
-    if 'gram' not in cache:
-        cache['gram'] = fit_gram(blk)
-    gram, rhs = cache['gram']
+    gram, rhs = fit_gram(blk)
     factors = cache.setdefault('factors', {})
     scale = float(np.trace(gram))
     escalation = cache.setdefault('escalation', {})
