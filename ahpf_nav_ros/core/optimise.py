@@ -284,7 +284,7 @@ class _Context:
         finally:
             self.timings[part] += time.perf_counter() - t0
 
-    def cell_fit(self, j, cells, targets):
+    def cell_fit(self, j, cells, targets, grad=None):
         """Fit design and target of training goal ``j`` on some grid cells.
 
         Parameters
@@ -294,6 +294,8 @@ class _Context:
             Indices into :attr:`grid`.
         targets : list of ndarray, shape (N, 2)
             Per training goal, the target velocities on the grid, m/s.
+        grad : ndarray, shape (P, K, 2), optional
+            The basis gradients at those cells, 1/m (computed if not given).
 
         Returns
         -------
@@ -301,8 +303,9 @@ class _Context:
         c : ndarray, shape (2 P,)
             Target minus the goal term, m/s.
         """
-        B = design_matrix(self.basis, self.grid[cells], self.goals[j],
-                          basis_gradients(self.basis, self.grid[cells]))
+        if grad is None:
+            grad = basis_gradients(self.basis, self.grid[cells])
+        B = design_matrix(self.basis, self.grid[cells], self.goals[j], grad)
         return B, (targets[j] - self.base[j])[cells].ravel()
 
     def dense(self, W):
@@ -368,14 +371,13 @@ class _Context:
         for start in range(0, len(used), FIT_CHUNK_CELLS):
             chunk = used[start:start + FIT_CHUNK_CELLS]
             grad = basis_gradients(self.basis, self.grid[chunk])
-            for j, goal in enumerate(self.goals):
+            for j in range(len(self.goals)):
                 mine = valid[j][chunk]
                 if not mine.any():
                     continue
-                cells = chunk[mine]
-                B = design_matrix(self.basis, self.grid[cells], goal, grad[mine])
+                B, c = self.cell_fit(j, chunk[mine], targets, grad[mine])
                 grams[j] += B.T @ B
-                rhs[j] += B.T @ (targets[j] - self.base[j])[cells].ravel()
+                rhs[j] += B.T @ c
         fit = []
         escalation = {}
         for j, v in enumerate(valid):
