@@ -37,7 +37,7 @@ from ahpf_nav_ros.core.policy import FatasPolicy, goal_features_for
 from ahpf_nav_ros.core.policy_set import (FAILED, SCHEMA_VERSION, PolicySet,
                                           atomic_write, load_policy_file, policy_bytes,
                                           read_manifest, sha256_file, waypoint_file,
-                                          write_manifest)
+                                          write_json, write_manifest)
 from ahpf_nav_ros.core.safety import (UnsafeWaypointError, dense_check, dense_sample,
                                       initial_policy)
 from ahpf_nav_ros.core.workspace import Workspace
@@ -467,10 +467,8 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
             atomic_write(os.path.join(out_dir, name), data)
         finished[wid] = entry
         trained_now[wid] = (entry, init_pol, final_pol)
-        atomic_write(os.path.join(out_dir, CHECKPOINT),
-                     json.dumps({'settings_hash': settings_hash,
-                                 'waypoints': list(finished.values())},
-                                allow_nan=False).encode())
+        write_json(os.path.join(out_dir, CHECKPOINT),
+                   {'settings_hash': settings_hash, 'waypoints': list(finished.values())})
 
     t0 = time.perf_counter()
     outcomes, where = {}, 'nothing to train'

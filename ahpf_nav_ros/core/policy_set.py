@@ -72,10 +72,15 @@ def sha256_file(path):
         return hashlib.sha256(stream.read()).hexdigest()
 
 
+def write_json(path, value):
+    """Write ``value`` as JSON to ``path`` atomically (strict JSON: no NaN)."""
+    text = json.dumps(value, indent=1, sort_keys=True, allow_nan=False)
+    atomic_write(path, text.encode())
+
+
 def write_manifest(directory, manifest):
     """Write ``manifest.json`` atomically."""
-    text = json.dumps(manifest, indent=1, sort_keys=True, allow_nan=False)
-    atomic_write(os.path.join(directory, MANIFEST), text.encode())
+    write_json(os.path.join(directory, MANIFEST), manifest)
 
 
 def read_manifest(directory):
