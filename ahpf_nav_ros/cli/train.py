@@ -82,7 +82,7 @@ def main(argv=None):
 
 
 def _check(workspace, config, args):
-    from ahpf_nav_ros.core.pipeline import check_workspace
+    from ahpf_nav_ros.core.pipeline import check_workspace, memory_text
 
     print(f'checking {workspace.name}: {len(workspace.waypoints)} waypoints', flush=True)
     results = check_workspace(workspace, config, jobs=args.jobs, scheduler=args.scheduler,
@@ -94,9 +94,7 @@ def _check(workspace, config, args):
                   f'{min(r["margins"]):.4f}-{max(r["margins"]):.4f} m/s, dense worst '
                   f'{r["dense_worst_margin"]:+.4f} m/s, {r["panels"]} panels'
                   + (f' after {r["refinements"]} refinement(s)' if r['refinements'] else '')
-                  + f' ({r["time_s"]:.1f} s'
-                  + (f', peak memory {r["peak_memory_gb"]:.1f} GB'
-                     if r.get('peak_memory_gb') else '') + ')')
+                  + f' ({r["time_s"]:.1f} s' + memory_text(r.get('peak_memory_gb')) + ')')
         else:
             bad += 1
             print(f'train_policies: {r["error"]}', file=sys.stderr)

@@ -202,7 +202,7 @@ def _train_waypoint(workspace, wid, config, seed, log, progress):
     info['peak_memory_gb'] = peak_memory_gb()
     log(f'[waypoint {wid}] done in {info["time_s"]:.1f} s, dense worst margin '
         f'{report.worst_margin:+.4f} m/s ({"passed" if report.passed else "FAILED"})'
-        + _memory_text(info['peak_memory_gb']))
+        + memory_text(info['peak_memory_gb']))
     if progress:
         progress(total, total, 'done')
     return initial, final, info
@@ -240,7 +240,8 @@ def check_waypoint(workspace, wid, config, log=_print):
         return out
 
 
-def _memory_text(peak):
+def memory_text(peak):
+    """``', peak memory X GB'`` for a log line, or nothing when the peak is unknown."""
     return '' if peak is None else f', peak memory {peak:.1f} GB'
 
 
