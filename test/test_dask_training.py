@@ -2,7 +2,8 @@
 
 The same seed gives the same policy files as a local run; a worker killed while it
 trains a waypoint is replaced by the other one and the run still completes with the
-same files; the policy directory is never half-written.
+same files; the policy directory is never half-written. A task whose workers all die is
+reported lost, and the waypoints that finished are not trained again.
 """
 
 import json
@@ -15,6 +16,7 @@ import time
 
 import pytest
 
+from ahpf_nav_ros.core.executors import DaskRunner, emit
 from ahpf_nav_ros.core.policy_set import MANIFEST
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -136,3 +138,35 @@ def test_a_worker_killed_mid_run_is_replaced(cluster, local_run, tmp_path):
     files, _ = files_of(out)
     assert files == local_run[0]
     assert sum(1 for w in workers if w.poll() is None) == 1
+
+
+def _job(key, marker_dir):
+    """Key 2 kills its worker after 3 s, each time it runs; the others answer at once."""
+    with open(os.path.join(marker_dir, f'ran-{key}'), 'a') as marker:
+        marker.write('.')
+    emit({'key': key})
+    if key == 2:
+        time.sleep(3.0)
+        os.kill(os.getpid(), signal.SIGKILL)
+    return 10 * key
+
+
+def test_a_task_whose_workers_all_die_is_lost_and_no_finished_task_runs_again(
+        tmp_path, capfd, caplog):
+    results, lost, events, lines = {}, {}, [], []
+    payloads = [(k, {'fn': _job, 'args': (k, str(tmp_path)), 'threads': 1})
+                for k in (1, 2, 3)]
+    # a LocalCluster with nannies, which restart a killed worker, as --jobs 2 --dask
+    DaskRunner(None, workers=2, log=lines.append).run(
+        payloads, events.append, results.__setitem__, on_lost=lost.__setitem__)
+    assert results == {1: 10, 3: 30}
+    assert list(lost) == [2] and 'died on every try' in lost[2]
+    runs = {k: len((tmp_path / f'ran-{k}').read_text()) for k in (1, 2, 3)}
+    # the scheduler tried key 2 on a fresh worker several times; each death took the
+    # worker that held 1's or 3's result, and those were not computed again
+    assert runs[2] >= 2 and runs[1] == 1 and runs[3] == 1
+    assert {e['key'] for e in events} == {1, 2, 3}
+    assert lines and 'Dask: 2 workers' in lines[0]
+    # the progress queue is polled without timeouts the scheduler logs as errors
+    said = capfd.readouterr().err + caplog.text
+    assert 'Exception while handling op' not in said

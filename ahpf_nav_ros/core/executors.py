@@ -13,8 +13,9 @@ process passes them on to its ``log`` and ``progress`` callbacks as they arrive.
   machine, events through a ``multiprocessing`` queue; the jobs a dead worker process
   took with it run again one at a time.
 * :class:`DaskRunner`: a Dask ``distributed`` cluster, either a running scheduler
-  (``address``) or a ``LocalCluster`` it starts; one task per waypoint, retried
-  (``retries``) when its worker dies, events through a ``distributed.Queue``. Each
+  (``address``) or a ``LocalCluster`` it starts; one task per waypoint, which the
+  scheduler runs again elsewhere when its worker dies, events through a
+  ``distributed.Queue``. Each
   task runs its kernels on one thread: a worker runs as many tasks at once as it has
   threads, so one worker process per core (``--nworkers <cores> --nthreads 1``) uses a
   machine fully.
@@ -93,12 +94,13 @@ class _Pump:
     def _run(self):
         while True:
             try:
-                event = self._get(self._source, 0.1)
+                events = self._get(self._source, 0.1)
             except Exception:  # noqa: BLE001 - empty, timed out or closed: poll again
-                if self._stop.is_set():
-                    return
-                continue
-            self._sink(event)
+                events = []
+            if not events and self._stop.is_set():
+                return
+            for event in events:
+                self._sink(event)
 
     def stop(self):
         """Deliver what is still queued, then stop the thread."""
@@ -107,7 +109,8 @@ class _Pump:
 
 
 def _local_get(source, timeout):
-    return source.get(timeout=timeout)
+    """The next event of a local queue as a list of one, waiting up to ``timeout`` s."""
+    return [source.get(timeout=timeout)]
 
 
 class InProcessRunner:
@@ -196,7 +199,17 @@ class ProcessRunner:
 
 
 def _dask_get(source, timeout):
-    return source.get(timeout=timeout)
+    """Every event a ``distributed.Queue`` holds now; ``timeout`` s of sleep if none.
+
+    A get that waits, when nothing comes in time, raises TimeoutError inside the
+    scheduler, and the scheduler logs each one as an error with its traceback: a
+    two-worker run of the paper map printed 44 of them, a thousand lines, to the
+    user's terminal. Taking what is there never waits.
+    """
+    events = source.get(batch=True)
+    if not events:
+        time.sleep(timeout)
+    return events
 
 
 def _dask_job(payload, queue_name):
@@ -216,7 +229,11 @@ class DaskRunner:
     workers : int
         Workers of the local cluster.
     retries : int
-        How often a task whose worker died is run again elsewhere.
+        How often a task that raised an exception is run again. A task whose worker
+        died is run again by the scheduler itself, up to its
+        ``distributed.scheduler.allowed-failures`` times (3 by default), and then
+        reported lost; the results already fetched are released at once, so a later
+        worker death never runs a finished waypoint again.
     log : callable
         Receives the dashboard address and cluster size.
     """
@@ -264,12 +281,18 @@ class DaskRunner:
                                            f'{uuid.uuid4().hex[:8]}')
                     futures[future] = key
                 for future in as_completed(futures):
+                    key = futures.pop(future)
                     try:
                         outcome = future.result()
                     except KilledWorker:
-                        lost[futures[future]] = 'its Dask worker died on every try'
+                        lost[key] = 'its Dask worker died on every try'
                         continue
-                    on_result(futures[future], outcome)
+                    finally:
+                        # A result the client still refers to is computed again when
+                        # the worker that holds it dies: a finished waypoint would be
+                        # trained again for every later worker death.
+                        future.release()
+                    on_result(key, outcome)
             finally:
                 # let the last events arrive before the queue goes away
                 time.sleep(0.2)
