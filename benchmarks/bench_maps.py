@@ -21,10 +21,13 @@ the inflated free space (doors, corridors, behind shelves, between pillars), and
 the source clearance (how close a panel's source copy comes to the free space).
 Progress goes to stderr, the table to stdout. ``--method initial`` trains the safe
 initial policies only (the feasibility question, minutes faster); ``--vstar-resolution``
-and ``--trials`` trade accuracy for time.
+and ``--trials`` trade accuracy for time. ``--keep DIR`` keeps each map's policies in
+``DIR/<map>``, so a map that trains for hours can be measured over several runs: each
+reuses what the runs before it finished.
 """
 
 import argparse
+import contextlib
 import math
 import os
 import sys
@@ -198,10 +201,24 @@ def bench_config(workspace, args):
     return config
 
 
+def policy_dir(entry, args):
+    """Where a map's policies are trained: ``--keep DIR/<map>``, or a temporary directory.
+
+    A kept directory outlives the run, so a later run with the same settings reuses the
+    waypoints it finished, also those of a run that was interrupted (the trainer's
+    checkpoint): a large map can be measured over several sittings.
+    """
+    if not args.keep:
+        return tempfile.TemporaryDirectory(prefix=f'bench_maps_{entry.name}_')
+    out = os.path.join(args.keep, entry.name)
+    os.makedirs(out, exist_ok=True)
+    return contextlib.nullcontext(out)
+
+
 def train_and_judge(entry, args, row, config):
-    """Train with ``config`` into a temporary directory and fill in ``row``."""
+    """Train with ``config`` (into :func:`policy_dir`) and fill in ``row``."""
     ws = entry.workspace
-    with tempfile.TemporaryDirectory(prefix=f'bench_maps_{entry.name}_') as out:
+    with policy_dir(entry, args) as out:
         t0 = time.perf_counter()
         try:
             pipeline.train_workspace(ws, out, config=config, seed=args.seed, jobs=args.jobs,
@@ -225,7 +242,9 @@ def train_and_judge(entry, args, row, config):
         row['error'] = f'waypoints {failed} failed: ' + '; '.join(
             str(policy_set.failed[w]) for w in failed)[:300]
     row['worst_margin'] = min(margins) if margins else math.nan
-    per_wp = list((manifest.get('timings') or {}).get('per_waypoint_s', {}).values())
+    # each entry's own training time, so waypoints reused from a kept directory count too
+    per_wp = [e['stats']['time_s'] for e in entries
+              if e.get('stats', {}).get('time_s') is not None]
     row['s_per_waypoint'] = float(np.mean(per_wp)) if per_wp else math.nan
     row['s_per_waypoint_max'] = float(np.max(per_wp)) if per_wp else math.nan
     peaks = [e['stats']['peak_memory_gb'] for e in entries
@@ -375,6 +394,10 @@ def main(argv=None):
     parser.add_argument('--cache', help='directory for the generated Nav2 maps '
                         '(default: a temporary one)')
     parser.add_argument('--json', help='write the rows to this file')
+    parser.add_argument('--keep', metavar='DIR',
+                        help='train each map into DIR/<map> and keep it: a later run with '
+                        'the same settings reuses the waypoints finished there, also by an '
+                        'interrupted run (default: a temporary directory per map)')
     parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
                         help='a training setting for every map (repeatable), e.g. '
                         '--set circulation=true')

@@ -73,3 +73,23 @@ def test_timed_out_trajectories_are_counted_under_their_goal_waypoint(paper_poli
     start, goal, wid = short['timed_out_examples'][0]
     region = policy_set.workspace.waypoint(wid)
     assert np.all(np.asarray(goal) >= region.lower) and np.all(np.asarray(goal) <= region.upper)
+
+
+def test_a_kept_map_is_trained_once_and_judged_again_the_same(tmp_path, capsys):
+    keep = tmp_path / 'kept'
+    args = ['--maps', 'paper', '--method', 'initial', '--trials', '20',
+            '--vstar-resolution', '0.1', '--vstar-shifts', '1', '--keep', str(keep)]
+    rows = []
+    for k in range(2):
+        out = tmp_path / f'rows{k}.json'
+        assert BENCH['main'](args + ['--json', str(out)]) == 0
+        rows.append(json.loads(out.read_text())['rows'][0])
+    err = capsys.readouterr().err
+    assert (keep / 'paper' / 'manifest.json').exists()
+    # the second run trained nothing: every waypoint of the kept directory was reused
+    assert err.count('up to date, reused') == len(map_suite.load('paper').workspace.waypoints)
+    first, second = rows
+    assert first['feasible'] is True and second['feasible'] is True
+    for key in ('s_per_waypoint', 'worst_margin', 'cost_ratio_mean', 'cost_ratio_worst'):
+        assert second[key] == first[key], key
+    assert second['train_s'] < first['train_s']
