@@ -18,12 +18,22 @@ sites smallest first), so it says which part grows how.
 the most time.
 
 ``--dask N`` trains every waypoint of the largest site on a local Dask cluster of N
-single-threaded workers and prints the wall time beside the one-process sum.
+single-threaded workers (``--jobs N``: N local processes; ``--scheduler ADDR``: a
+running Dask cluster) and prints each waypoint's seconds, their sum (what one process
+would take) and the run's wall time. ``--keep DIR`` trains them into DIR and keeps it,
+so a site that trains for hours can be measured over several runs: each reuses the
+waypoints finished before it (also by an interrupted run). ``--no-table`` skips the
+first-waypoint table::
+
+    .venv/bin/python benchmarks/bench_training.py --sizes 500 --no-table --dask 2 \
+        --keep runs/site500
 """
 
 import argparse
+import contextlib
 import cProfile
 import functools
+import os
 import pstats
 import sys
 import tempfile
@@ -127,6 +137,40 @@ def format_row(values):
                     .rjust(len(title)) for key, title, spec in COLUMNS)
 
 
+def every_waypoint(ws, config, args):
+    """Train every waypoint of ``ws`` as the arguments say; one row per waypoint.
+
+    Returns
+    -------
+    rows : list of dict
+        ``id``, ``time_s`` (its own training time, also for one reused from ``--keep``),
+        ``margin`` (m/s), ``peak_gb``, ``status``.
+    wall : float
+        Seconds of this run.
+    where : str
+        What ran them (the manifest's runner).
+    """
+    from ahpf_nav_ros.core.policy_set import PolicySet
+
+    if args.keep:
+        os.makedirs(args.keep, exist_ok=True)
+        place = contextlib.nullcontext(args.keep)
+    else:
+        place = tempfile.TemporaryDirectory(prefix='bench_training_')
+    with place as out:
+        t0 = time.perf_counter()
+        train_workspace(ws, out, config=config, jobs=max(args.dask, args.jobs),
+                        scheduler=args.scheduler, dask_local=args.dask > 0,
+                        log=lambda m: print(m, file=sys.stderr))
+        wall = time.perf_counter() - t0
+        manifest = PolicySet.load(out).manifest
+    rows = [{'id': e['id'], 'time_s': e.get('stats', {}).get('time_s'),
+             'margin': (e.get('safety') or {}).get('worst_margin'),
+             'peak_gb': e.get('stats', {}).get('peak_memory_gb'),
+             'status': e.get('status', 'trained')} for e in manifest['waypoints']]
+    return rows, wall, manifest['timings']['runner']
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--sizes', default=','.join(map(str, SITES)),
@@ -136,6 +180,17 @@ def main(argv=None):
     parser.add_argument('--dask', type=int, default=0,
                         help='also train every waypoint of the largest size on a local '
                              'Dask cluster of this many workers')
+    parser.add_argument('--jobs', type=int, default=1,
+                        help='train every waypoint of the largest size in this many local '
+                             'processes')
+    parser.add_argument('--scheduler', metavar='ADDR',
+                        help='train every waypoint of the largest size on this running '
+                             'Dask scheduler')
+    parser.add_argument('--keep', metavar='DIR',
+                        help='train every waypoint of the largest size into DIR and keep '
+                             'it; a later run reuses what it finished')
+    parser.add_argument('--no-table', action='store_true',
+                        help='skip the first-waypoint table (only the every-waypoint run)')
     parser.add_argument('--json', help='also write the rows to this file')
     parser.add_argument('--profile', metavar='PREFIX',
                         help='profile each site: statistics to PREFIX_<size>.prof, and the '
@@ -144,15 +199,16 @@ def main(argv=None):
     # smallest first: a row's peak memory is the process's so far, so the site's own
     sizes = sorted(int(s) for s in args.sizes.split(','))
     config = TrainingConfig() if args.method is None else TrainingConfig(method=args.method)
-    # compile the kernels outside the timings, the rollouts' too (about 13 s, which an
-    # initial-only warm-up left in the first site's optimiser time)
-    train_waypoint(site(30), 1, replace(config, iterations=1, boundary_starts=8),
-                   log=lambda m: None)
-    print(f'method {config.method}, one waypoint per site, one process; rollouts and fits '
-          'are parts of "optimise"')
-    print(' '.join(title for _, title, _ in COLUMNS))
     rows = []
-    for size in sizes:
+    if not args.no_table:
+        # compile the kernels outside the timings, the rollouts' too (about 13 s, which
+        # an initial-only warm-up left in the first site's optimiser time)
+        train_waypoint(site(30), 1, replace(config, iterations=1, boundary_starts=8),
+                       log=lambda m: None)
+        print(f'method {config.method}, one waypoint per site, one process; rollouts and '
+              'fits are parts of "optimise"')
+        print(' '.join(title for _, title, _ in COLUMNS))
+    for size in [] if args.no_table else sizes:
         ws = site(size)
         profile = cProfile.Profile() if args.profile else None
         info, initial, total = time_one(ws, config, profile)
@@ -164,15 +220,24 @@ def main(argv=None):
         if args.json:
             # after every site, so a long run keeps what it measured
             write_json({'method': config.method, 'rows': rows}, args.json)
-    if args.dask:
-        ws = site(max(sizes))
-        with tempfile.TemporaryDirectory() as out:
-            t0 = time.perf_counter()
-            train_workspace(ws, out, config=config, jobs=args.dask, dask_local=True,
-                            log=lambda m: print(m, file=sys.stderr) if 'Dask' in m else None)
-            wall = time.perf_counter() - t0
-        print(f'every waypoint ({len(ws.waypoints)}) of the {max(sizes)} m site on a '
-              f'{args.dask}-worker Dask LocalCluster: {wall:.0f} s wall')
+    if args.dask or args.jobs > 1 or args.keep or args.scheduler or args.no_table:
+        size = max(sizes)
+        ws = site(size)
+        per_wp, wall, where = every_waypoint(ws, config, args)
+        print(f'every waypoint ({len(ws.waypoints)}) of the {size} m site, {where}:')
+        print('waypoint  seconds  margin m/s  peak GB  status')
+        for r in per_wp:
+            print(f'{r["id"]:>8} ' + ' '.join(
+                ('-' if r[k] is None else format(r[k], spec)).rjust(width) for k, spec, width
+                in (('time_s', '.1f', 8), ('margin', '+.4f', 11), ('peak_gb', '.2f', 8)))
+                + f'  {r["status"]}')
+        done = [r['time_s'] for r in per_wp if r['time_s'] is not None]
+        print(f'sum of the waypoints\' seconds (one process): {sum(done):.0f} s; '
+              f'this run: {wall:.0f} s wall')
+        if args.json:
+            write_json({'method': config.method, 'rows': rows,
+                        'every_waypoint': {'size': size, 'runner': where, 'wall_s': wall,
+                                           'waypoints': per_wp}}, args.json)
     return 0
 
 

@@ -31,3 +31,24 @@ def test_the_30_m_site_is_timed_profiled_and_written(tmp_path, capsys):
     stats = pstats.Stats(prefix + '_30.prof')
     assert any(name == 'train_waypoint' for _, _, name in stats.stats)
     assert 'tottime' in printed
+
+
+def test_every_waypoint_of_a_kept_site_is_trained_once_over_two_runs(tmp_path, capsys):
+    keep = tmp_path / 'site30'
+    args = ['--sizes', '30', '--no-table', '--method', 'initial', '--keep', str(keep)]
+    runs = []
+    for k in range(2):
+        out = tmp_path / f'rows{k}.json'
+        assert BENCH['main'](args + ['--json', str(out)]) == 0
+        runs.append(json.loads(out.read_text())['every_waypoint'])
+    captured = capsys.readouterr()
+    first, second = runs
+    assert [r['id'] for r in first['waypoints']] == [1, 2, 3, 4]
+    assert all(r['status'] == 'trained' and r['margin'] > 0 and r['time_s'] > 0
+               for r in first['waypoints'])
+    # the second run reused every waypoint, each with the seconds it took to train
+    assert captured.err.count('up to date, reused') == 4
+    assert second['waypoints'] == first['waypoints']
+    assert second['wall_s'] < sum(r['time_s'] for r in first['waypoints'])
+    assert 'sum of the waypoints' in captured.out and 'nominal' not in captured.out
+    assert (keep / 'manifest.json').exists()
