@@ -176,13 +176,15 @@ def test_a_goal_daqp_stalls_on_counts_as_infeasible_only_when_asked(seed, monkey
     with pytest.raises(InfeasibleError) as info:
         solve_per_goal(blocks, S, solver='daqp', confirm=False, stalled_is_infeasible=True)
     assert info.value.stalled and info.value.goals == [0]
-    # a stall from a warm start (the multipliers DAQP stalled with) is not tried again
-    # from scratch: the verdict would be the same. One warm call per goal (the second
-    # goal starts from the first one's start, in a DAQP workspace; counted, the solver
-    # is real). The stall is DAQP's iteration limit here: how DAQP 0.11 ends from those
-    # multipliers depends on what it solved before in the process (cycling mostly, but
-    # 14 of 300 repetitions of this test's calls ended infeasible or solved)
-    _, stalled = raw_daqp(G, h)
+    # a stall from a warm start is not tried again from scratch: the verdict would be
+    # the same. One warm call per goal (the second goal starts from the first one's
+    # start, in a DAQP workspace; counted, the solver is real). The start is the
+    # multipliers of the same rows with a little more slack, which DAQP solves: the
+    # ``lam`` of a solve that did not end optimal is never written by DAQP 0.11 (an
+    # ``np.empty`` array), so starting from it started from whatever the process had
+    # freed there. The stall is DAQP's iteration limit.
+    flag, relaxed = raw_daqp(G, h - 1e-3 * np.abs(h).max())
+    assert flag > 0
     calls = []
     real_solve = daqp.solve
     real_workspace_solve = qp.DaqpWorkspace.solve
@@ -201,7 +203,7 @@ def test_a_goal_daqp_stalls_on_counts_as_infeasible_only_when_asked(seed, monkey
         patch.setattr(qp.DaqpWorkspace, 'solve', counted_workspace)
         patch.setitem(qp.DAQP_SETTINGS, 'iter_limit', 2)
         with pytest.raises(InfeasibleError) as info:
-            solve_per_goal(blocks, S, solver='daqp', confirm=False, duals=[stalled['lam']],
+            solve_per_goal(blocks, S, solver='daqp', confirm=False, duals=[relaxed['lam']],
                            stalled_is_infeasible=True)
     assert info.value.stalled and calls == [True, True]
     # otherwise the rows are feasible and each goal gets its field: NNLS's where DAQP

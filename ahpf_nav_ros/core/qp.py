@@ -327,6 +327,8 @@ def solve_ldp_daqp(G, h, dual_start=None, confirm=True, fallback=True, iter_limi
         if flag == DAQP_OPTIMAL_INEXACT and accept_inexact and within_round_off(G, h, x):
             flag = DAQP_OPTIMAL
         if flag == DAQP_OPTIMAL:
+            # only then: DAQP 0.11 leaves ``lam`` unwritten (np.empty) when it fails, so
+            # a start taken from a failed solve would be whatever memory held
             return np.asarray(x, dtype=float), np.asarray(info['lam'], dtype=float), \
                 iterations
         if workspace is not None:
