@@ -206,8 +206,13 @@ def _dask_get(source, timeout):
     two-worker run of the paper map printed 44 of them, a thousand lines, to the
     user's terminal. Taking what is there never waits.
     """
-    events = source.get(batch=True)
+    try:
+        events = source.get(batch=True)
+    except Exception:  # noqa: BLE001 - the cluster is closing or gone: wait, poll again
+        events = []
     if not events:
+        # the wait the get no longer does, so an empty or broken queue is not polled in
+        # a busy loop
         time.sleep(timeout)
     return events
 
