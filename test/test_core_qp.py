@@ -333,9 +333,30 @@ def test_goals_sharing_their_rows_follow_on_in_one_daqp_workspace(monkeypatch):
         apart = solve_per_goal([GoalBlock(S[j], G.copy(), h) for j, h in enumerate(hs)], S,
                                solver='daqp', confirm=False)
         assert calls == ['cold'] + ['warm'] * 4      # a fresh workspace set up per goal
+        # a second round on changed margins (lower here, so that the rows stay
+        # feasible), with every goal's multipliers of the first: the goals still follow
+        # on in one workspace, set up
+        # once from the first goal's own multipliers (setting up each goal's own start
+        # cost more than it saved on large maps)
+        calls.clear()
+        setups = []
+
+        def counted_setups(self, G, h, dual_start, settings):
+            before = self.model
+            out = counted_workspace(self, G, h, dual_start, settings)
+            setups.append(self.model is not before)
+            return out
+
+        patch.setattr(qp.DaqpWorkspace, 'solve', counted_setups)
+        raised = [h - 0.01 * (j + 1) for j, h in enumerate(hs)]
+        again = solve_per_goal([GoalBlock(S[j], G, h) for j, h in enumerate(raised)], S,
+                               solver='daqp', confirm=False, duals=shared.duals)
+        assert calls == ['warm'] * 5 and setups == [True] + [False] * 4
     for j, h in enumerate(hs):
         y, _ = solve_ldp(G, h)
         np.testing.assert_allclose(S[j] @ shared.W_free, y, rtol=0, atol=1e-8)
+        y, _ = solve_ldp(G, raised[j])
+        np.testing.assert_allclose(S[j] @ again.W_free, y, rtol=0, atol=1e-8)
     np.testing.assert_allclose(shared.W_free, apart.W_free, rtol=0, atol=1e-9)
     # a workspace set up on other rows starts again; one that did not end optimal is reset
     ws = qp.DaqpWorkspace()
