@@ -141,12 +141,17 @@ def test_a_worker_killed_mid_run_is_replaced(cluster, local_run, tmp_path):
 
 
 def _job(key, marker_dir):
-    """Key 2 kills its worker after 3 s, each time it runs; the others answer at once."""
+    """Key 2 kills its worker after 5 s, each time it runs; the others answer at once.
+
+    The 5 s leave the client time to fetch the others' results first, also on a
+    loaded machine: a result not yet fetched is lost with its worker and rightly run
+    again.
+    """
     with open(os.path.join(marker_dir, f'ran-{key}'), 'a') as marker:
         marker.write('.')
     emit({'key': key})
     if key == 2:
-        time.sleep(3.0)
+        time.sleep(5.0)
         os.kill(os.getpid(), signal.SIGKILL)
     return 10 * key
 
