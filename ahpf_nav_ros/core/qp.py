@@ -604,9 +604,9 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
     last = None          # the multipliers of the goal handled just before
     # Every goal after the first continues in the DAQP workspace of the goal solved just
     # before it (that goal's final working set, factorisation included), also when it
-    # has multipliers of its own from an earlier round: DAQP sets up a start one row at
-    # a time, each a pass over every row, which on 2,400-panel maps cost 60-100 s per
-    # goal, more than the iterations it saved (gen-10 waypoint 8's second QP: 605-655
+    # has multipliers of its own from an earlier round: DAQP sets up a start row by
+    # row, which on 2,400-panel maps cost 60-100 s per goal, more than the iterations
+    # it saved (gen-10 waypoint 8's second QP: 605-655
     # iterations and 73-103 s per goal from their own multipliers, 98-215 iterations
     # and 8-16 s chained; docs/performance.md). Only the first goal, and one after a
     # failure or a memo hit, starts from its own multipliers (or its neighbour's).
