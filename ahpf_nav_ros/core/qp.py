@@ -606,10 +606,10 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
     # before it (that goal's final working set, factorisation included), also when it
     # has multipliers of its own from an earlier round: DAQP sets up a start row by
     # row, which on 2,400-panel maps cost 60-100 s per goal, more than the iterations
-    # it saved (gen-10 waypoint 8's second QP: 605-655
-    # iterations and 73-103 s per goal from their own multipliers, 98-215 iterations
-    # and 8-16 s chained; docs/performance.md). Only the first goal, and one after a
-    # failure or a memo hit, starts from its own multipliers (or its neighbour's).
+    # it saved (gen-10 waypoint 8's second QP: 605-655 iterations and 73-103 s per goal
+    # from their own multipliers, 98-215 iterations and 8-16 s chained;
+    # docs/performance.md). Only the first goal, and one after a failure or a memo
+    # hit, starts from its own multipliers (or its neighbour's).
     workspace = DaqpWorkspace() if solver == 'daqp' and min_norm else None
     chained = False
     for j in (range(len(blocks)) if order is None else order):
