@@ -622,17 +622,16 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
                 chained = False
                 continue
             start = duals[j] if duals is not None and j < len(duals) else None
-            follow = workspace is not None
             if start is None:
                 start = last
-            if follow and not chained:
+            if workspace is not None and not chained:
                 workspace.reset()
             t_goal = time.perf_counter()
             try:
                 try:
                     res, dual = _solve_block_exact(blk, ridge, min_norm, solver, start,
                                                    confirm, fallback=not stalled_is_infeasible,
-                                                   workspace=workspace if follow else None)
+                                                   workspace=workspace)
                 except SolverStalledError as stalled:
                     exc = InfeasibleError(f'goal {j}: {stalled}')
                     exc.stalled = True
@@ -650,7 +649,7 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
                 continue
             new_duals[j] = last = dual
             # NNLS's answer (zero multipliers) leaves the workspace reset
-            chained = follow and workspace.model is not None
+            chained = workspace is not None and workspace.model is not None
             if on_goal is not None:
                 on_goal(j, 'solved', time.perf_counter() - t_goal, int(res.iterations))
             if memo is not None and keys is not None:
