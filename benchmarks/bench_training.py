@@ -171,6 +171,31 @@ def every_waypoint(ws, config, args):
     return rows, wall, manifest['timings']['runner']
 
 
+def first_waypoint_table(sizes, config, args):
+    """Train each site's first waypoint, printing its row as it ends; the rows."""
+    # compile the kernels outside the timings, the rollouts' too (about 13 s, which an
+    # initial-only warm-up left in the first site's optimiser time)
+    train_waypoint(site(30), 1, replace(config, iterations=1, boundary_starts=8),
+                   log=lambda m: None)
+    print(f'method {config.method}, one waypoint per site, one process; rollouts and fits '
+          'are parts of "optimise"')
+    print(' '.join(title for _, title, _ in COLUMNS))
+    rows = []
+    for size in sizes:
+        ws = site(size)
+        profile = cProfile.Profile() if args.profile else None
+        info, initial, total = time_one(ws, config, profile)
+        rows.append(row(size, ws, info, initial, total))
+        print(format_row(rows[-1]), flush=True)
+        if profile is not None:
+            profile.dump_stats(f'{args.profile}_{size}.prof')
+            pstats.Stats(profile, stream=sys.stdout).sort_stats('tottime').print_stats(12)
+        if args.json:
+            # after every site, so a long run keeps what it measured
+            write_json({'method': config.method, 'rows': rows}, args.json)
+    return rows
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--sizes', default=','.join(map(str, SITES)),
@@ -199,27 +224,7 @@ def main(argv=None):
     # smallest first: a row's peak memory is the process's so far, so the site's own
     sizes = sorted(int(s) for s in args.sizes.split(','))
     config = TrainingConfig() if args.method is None else TrainingConfig(method=args.method)
-    rows = []
-    if not args.no_table:
-        # compile the kernels outside the timings, the rollouts' too (about 13 s, which
-        # an initial-only warm-up left in the first site's optimiser time)
-        train_waypoint(site(30), 1, replace(config, iterations=1, boundary_starts=8),
-                       log=lambda m: None)
-        print(f'method {config.method}, one waypoint per site, one process; rollouts and '
-              'fits are parts of "optimise"')
-        print(' '.join(title for _, title, _ in COLUMNS))
-    for size in [] if args.no_table else sizes:
-        ws = site(size)
-        profile = cProfile.Profile() if args.profile else None
-        info, initial, total = time_one(ws, config, profile)
-        rows.append(row(size, ws, info, initial, total))
-        print(format_row(rows[-1]), flush=True)
-        if profile is not None:
-            profile.dump_stats(f'{args.profile}_{size}.prof')
-            pstats.Stats(profile, stream=sys.stdout).sort_stats('tottime').print_stats(12)
-        if args.json:
-            # after every site, so a long run keeps what it measured
-            write_json({'method': config.method, 'rows': rows}, args.json)
+    rows = [] if args.no_table else first_waypoint_table(sizes, config, args)
     if args.dask or args.jobs > 1 or args.keep or args.scheduler or args.no_table:
         size = max(sizes)
         ws = site(size)
