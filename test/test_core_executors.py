@@ -4,8 +4,12 @@ Real processes killed with SIGKILL (what the out-of-memory killer sends), real
 training of the paper map (safe initial policies only), real files.
 """
 
+import json
 import os
 import signal
+import subprocess
+import sys
+import textwrap
 
 import pytest
 
@@ -53,6 +57,40 @@ def test_without_a_handler_a_lost_job_raises_after_the_others_finish(tmp_path):
                                                  results.__setitem__)
     assert list(info.value.lost) == [2]
     assert results == {5: 50}
+
+
+# Run in a process of its own: on a fault it hangs, and so would every later test here.
+_HELD_NUMBA_LOCK = textwrap.dedent('''
+    import json, os
+    import numba
+    from numba.np.ufunc import parallel
+    from ahpf_nav_ros.core.executors import ProcessRunner
+
+    numba.get_num_threads()  # numba makes its start-up lock, as any kernel run here does
+    # taken here and never given back, as a worker ended inside set_num_threads leaves it
+    parallel._backend_init_process_lock.acquire()
+    results = {}
+    payloads = [(k, {'fn': os.getpid, 'args': (), 'threads': 1}) for k in (1, 2, 3)]
+    ProcessRunner(2, log=print).run(payloads, lambda e: None, results.__setitem__)
+    print(json.dumps({'parent': os.getpid(), 'workers': list(results.values())}))
+''')
+
+
+def test_workers_start_numba_without_a_lock_another_process_holds():
+    # Python's broken pool ends the surviving workers with SIGTERM, and one inside
+    # numba.set_num_threads left numba's fork-shared start-up lock taken: every later
+    # worker waited for it forever: the likely reason CI hung in this file for 90 minutes.
+    proc = subprocess.Popen([sys.executable, '-c', _HELD_NUMBA_LOCK], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)  # its hung workers too
+        proc.communicate()
+        pytest.fail('the workers waited for the lock the parent holds')
+    assert proc.returncode == 0, err
+    pids = json.loads(out.strip().splitlines()[-1])
+    assert len(pids['workers']) == 3 and pids['parent'] not in pids['workers']
 
 
 def test_a_waypoint_whose_worker_dies_is_recorded_failed_and_the_others_written(

@@ -136,6 +136,26 @@ def _process_job(payload, channel):
     return run_payload(payload, channel)
 
 
+def _own_numba_start_lock():
+    """Give a forked worker process a numba start-up lock of its own (pool initializer).
+
+    Numba guards the start of its threading layer with a ``multiprocessing`` RLock that
+    it makes once per process, so a forked worker inherits its parent's: one semaphore
+    that the parent and every worker take on each ``numba.set_num_threads`` (which
+    :func:`run_payload` calls). When a worker dies, Python's broken pool ends the other
+    workers with SIGTERM; one that is inside ``set_num_threads`` then leaves the
+    semaphore taken for good, and the jobs run again alone, like the parent, wait for
+    it forever (the whole run hangs). Within one process a thread lock does the lock's
+    work, and no other process can hold it.
+    """
+    try:
+        from numba.np.ufunc import parallel
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return
+    if hasattr(parallel, '_backend_init_process_lock'):
+        parallel._backend_init_process_lock = threading.RLock()
+
+
 class ProcessRunner:
     """Run the jobs in ``jobs`` local worker processes.
 
@@ -185,7 +205,8 @@ class ProcessRunner:
         from concurrent.futures.process import BrokenProcessPool
 
         broken = set()
-        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context,
+                                 initializer=_own_numba_start_lock) as pool:
             futures = {pool.submit(_process_job, payload, channel): key
                        for key, payload in payloads}
             for future in as_completed(futures):
