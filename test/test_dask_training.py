@@ -3,7 +3,8 @@
 The same seed gives the same policy files as a local run; a worker killed while it
 trains a waypoint is replaced by the other one and the run still completes with the
 same files; the policy directory is never half-written. A task whose workers all die is
-reported lost, and the waypoints that finished are not trained again.
+reported lost, and the waypoints that finished are not trained again; one that raises
+is not run again.
 """
 
 import json
@@ -175,3 +176,18 @@ def test_a_task_whose_workers_all_die_is_lost_and_no_finished_task_runs_again(
     # the progress queue is polled without timeouts the scheduler logs as errors
     said = capfd.readouterr().err + caplog.text
     assert 'Exception while handling op' not in said
+
+
+def _raises(marker_dir):
+    with open(os.path.join(marker_dir, 'ran'), 'a') as marker:
+        marker.write('.')
+    raise ValueError('a fault of the job itself')
+
+
+def test_a_task_that_raises_is_not_run_again_and_its_error_reaches_the_caller(tmp_path):
+    payloads = [(1, {'fn': _raises, 'args': (str(tmp_path),), 'threads': 1})]
+    with pytest.raises(ValueError, match='a fault of the job itself'):
+        DaskRunner(None, workers=1, log=lambda m: None).run(
+            payloads, lambda e: None, lambda k, r: None)
+    # training is deterministic: a rerun would raise the same after as long again
+    assert (tmp_path / 'ran').read_text() == '.'

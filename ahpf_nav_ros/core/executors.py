@@ -255,7 +255,9 @@ class DaskRunner:
     workers : int
         Workers of the local cluster.
     retries : int
-        How often a task that raised an exception is run again. A task whose worker
+        How often a task that raised an exception is run again (default never, as in
+        the local runners: training is deterministic, so a rerun raises the same
+        exception after as long again, hours on a large map). A task whose worker
         died is run again by the scheduler itself, up to its
         ``distributed.scheduler.allowed-failures`` times (3 by default), and then
         reported lost; the results already fetched are released at once, so a later
@@ -264,7 +266,7 @@ class DaskRunner:
         Receives the dashboard address and cluster size.
     """
 
-    def __init__(self, address=None, workers=2, retries=2, log=print):
+    def __init__(self, address=None, workers=2, retries=0, log=print):
         self.address = address
         self.workers = int(workers)
         self.retries = int(retries)
