@@ -24,6 +24,16 @@ initial policies only (the feasibility question, minutes faster); ``--vstar-reso
 and ``--trials`` trade accuracy for time. ``--keep DIR`` keeps each map's policies in
 ``DIR/<map>``, so a map that trains for hours can be measured over several runs: each
 reuses what the runs before it finished.
+
+``--waypoints 1,2`` trains (or reuses from ``--keep``) those waypoints only and judges
+what depends on them alone: the transitions into them (each column of the cost matrix
+is its goal's policy's), and of the ``--trials`` random pairs those whose goal lies in
+their regions (the pairs are drawn for the whole map first, so they are the same pairs
+as in a whole run). The JSON row gives cost / V* per goal waypoint (``mean``, ``worst``,
+``n``) and the trajectories per goal waypoint, so parts measured in different sittings
+add up to the whole map's row:
+
+    .venv/bin/python benchmarks/bench_maps.py --maps gen-04 --waypoints 1,2 --jobs 2
 """
 
 import argparse
@@ -38,8 +48,10 @@ from dataclasses import replace
 import numpy as np
 import shapely
 
+from ahpf_nav_ros.cli.common import parse_ids
 from ahpf_nav_ros.core import map_suite, pipeline
 from ahpf_nav_ros.core.basis import build_basis
+from ahpf_nav_ros.core.costs import transition_costs
 from ahpf_nav_ros.core.policy_set import PolicySet
 from ahpf_nav_ros.core.rollout import LEFT_WORKSPACE, TIMED_OUT, policy_field, rollout
 from ahpf_nav_ros.evaluation.baselines import v_star_matrix
@@ -137,6 +149,10 @@ def uniform_in(polygon, count, rng):
 def random_trajectories(entry, policy_set, trials, seed, max_time=None):
     """Roll out ``trials`` random start/goal pairs; count those touching blocked space.
 
+    The pairs are drawn for every waypoint of the workspace; those whose goal waypoint
+    has no policy in ``policy_set`` are drawn but not rolled out, so a part of a map
+    (``--waypoints``) judges the same pairs as the whole map.
+
     Parameters
     ----------
     max_time : float, optional
@@ -147,15 +163,16 @@ def random_trajectories(entry, policy_set, trials, seed, max_time=None):
     -------
     dict
         ``trials``, ``left`` (touching blocked), ``timed_out``, ``examples`` (up to five
-        ``[start, goal]`` pairs that left), and per waypoint id (string keys, as in the
-        JSON) ``trials_by_waypoint`` and ``timed_out_by_waypoint``, with
+        ``[start, goal]`` pairs that left), ``judged`` (pairs rolled out), and per
+        waypoint id rolled out (string keys, as in the JSON) ``trials_by_waypoint``,
+        ``left_by_waypoint`` and ``timed_out_by_waypoint``, with
         ``timed_out_examples`` (up to five ``[start, goal, id]``): a field that stalls
         trajectories shows up under its own waypoint.
     """
     ws = entry.workspace
     config = ws.training_config
     rng = np.random.default_rng(seed)
-    ids = policy_set.waypoint_ids
+    ids = ws.waypoint_ids
     starts = uniform_in(ws.free_space, trials, rng)
     which = rng.integers(len(ids), size=trials)
     collides = entry.collision_test()
@@ -163,13 +180,15 @@ def random_trajectories(entry, policy_set, trials, seed, max_time=None):
         max_time = config.rollout_max_time
     left = timed_out = 0
     examples, stalled = [], []
-    by_wp, stalled_by_wp = {}, {}
+    by_wp, left_by_wp, stalled_by_wp = {}, {}, {}
     for k, wid in enumerate(ids):
         rows = np.flatnonzero(which == k)
         if not len(rows):
             continue
         wp = ws.waypoint(wid)
         goals = rng.uniform(wp.lower, wp.upper, size=(len(rows), 2))
+        if not policy_set.available(wid):
+            continue
         # the numpy reference integrator in 2 cm steps, independent of the trainer's
         # adaptive kernel, judged on the map's cells at every step
         policy = policy_set.policy(wid)
@@ -183,11 +202,13 @@ def random_trajectories(entry, policy_set, trials, seed, max_time=None):
         late = np.flatnonzero(res.status == TIMED_OUT)
         timed_out += len(late)
         by_wp[str(wid)] = len(rows)
+        left_by_wp[str(wid)] = len(out)
         stalled_by_wp[str(wid)] = len(late)
         examples += [[starts[rows[i]].tolist(), goals[i].tolist()] for i in out[:5]]
         stalled += [[starts[rows[i]].tolist(), goals[i].tolist(), wid] for i in late[:5]]
-    return {'trials': trials, 'left': left, 'timed_out': timed_out, 'examples': examples[:5],
-            'trials_by_waypoint': by_wp, 'timed_out_by_waypoint': stalled_by_wp,
+    return {'trials': trials, 'judged': sum(by_wp.values()), 'left': left,
+            'timed_out': timed_out, 'examples': examples[:5], 'trials_by_waypoint': by_wp,
+            'left_by_waypoint': left_by_wp, 'timed_out_by_waypoint': stalled_by_wp,
             'timed_out_examples': stalled[:5]}
 
 
@@ -215,14 +236,32 @@ def policy_dir(entry, args):
     return contextlib.nullcontext(out)
 
 
+def ratios_by_goal(ids, ratio):
+    """Per goal waypoint (string keys) ``mean``, ``worst`` and ``n`` of its column's
+    finite cost / V* ratios (``ratio``: (n, n), NaN where unknown); columns with none are
+    left out. The whole matrix's mean is ``sum(mean * n) / sum(n)`` over the columns."""
+    out = {}
+    for j, wid in enumerate(ids):
+        col = ratio[:, j][np.isfinite(ratio[:, j])]
+        if len(col):
+            out[str(wid)] = {'mean': float(col.mean()), 'worst': float(col.max()),
+                             'n': int(len(col))}
+    return out
+
+
 def train_and_judge(entry, args, row, config):
-    """Train with ``config`` (into :func:`policy_dir`) and fill in ``row``."""
+    """Train with ``config`` (into :func:`policy_dir`) and fill in ``row``.
+
+    With ``args.waypoints`` only those waypoints are trained and judged (a part).
+    """
     ws = entry.workspace
+    part = args.waypoints
     with policy_dir(entry, args) as out:
         t0 = time.perf_counter()
         try:
-            pipeline.train_workspace(ws, out, config=config, seed=args.seed, jobs=args.jobs,
-                                     log=lambda m: log(f'  [{entry.name}] {m}'))
+            partial = pipeline.train_workspace(ws, out, config=config, seed=args.seed,
+                                               jobs=args.jobs, only=part,
+                                               log=lambda m: log(f'  [{entry.name}] {m}'))
         except Exception as exc:  # noqa: BLE001 - any failure is a row, not a crash
             text = f'{type(exc).__name__}: {exc}'.strip().splitlines()
             row.update(feasible=False, error=text[0] if text else type(exc).__name__,
@@ -230,8 +269,10 @@ def train_and_judge(entry, args, row, config):
             log(f'[{entry.name}] training failed: {row["error"]}')
             return
         row['train_s'] = time.perf_counter() - t0
-        policy_set = PolicySet.load(out)
+        policy_set = partial if part else PolicySet.load(out)
         manifest = policy_set.manifest
+    if part:
+        row['part'] = [w for w in ws.waypoint_ids if w in part]
     entries = manifest.get('waypoints', [])
     margins = [e['safety']['worst_margin'] for e in entries if e.get('safety')]
     failed = sorted(policy_set.failed)
@@ -251,15 +292,21 @@ def train_and_judge(entry, args, row, config):
              if e.get('stats', {}).get('peak_memory_gb')]
     row['peak_memory_gb'] = max(peaks) if peaks else math.nan
 
-    ids, costs = policy_set.transition_costs('final')
+    if part:
+        # the columns of the waypoints trained, from every other waypoint's centre
+        ids, costs, _ = transition_costs(ws, policy_set.policies, config, all_starts=True)
+    else:
+        ids, costs = policy_set.transition_costs('final')
+    goals = policy_set.waypoint_ids
     centres = {wp.id: np.asarray(wp.center, dtype=float) for wp in ws.waypoints}
-    log(f'[{entry.name}] V* by fast marching ({len(ids)} goals) ...')
+    log(f'[{entry.name}] V* by fast marching ({len(goals)} goals) ...')
     v_star, _, notes = v_star_matrix(ws, ids, centres, args.vstar_resolution,
-                                     args.vstar_shifts, log=log, label=entry.name)
+                                     args.vstar_shifts, log=log, label=entry.name,
+                                     goals=goals)
     stats = ratio_stats(ids, costs, v_star)
     row.update(cost_ratio_mean=stats['mean'], cost_ratio_worst=stats['worst'],
                worst_transition=stats['worst_transition'], failed_transitions=stats['failed'],
-               vstar_notes=notes)
+               cost_ratio_by_goal=ratios_by_goal(ids, stats['matrix']), vstar_notes=notes)
     if policy_set.waypoint_ids:
         log(f'[{entry.name}] {args.trials} random trajectories ...')
         traj = random_trajectories(entry, policy_set, args.trials, args.seed)
@@ -296,10 +343,19 @@ def bench_map(name, args, cache):
         return row
     log(f'[{name}] {entry.kind}, {length:.1f} m of boundary, {holes} holes, '
         f'{len(panels)} panels, {len(ws.waypoints)} waypoints')
+    unknown = sorted(set(args.waypoints or []) - set(ws.waypoint_ids))
+    if unknown:
+        row.update(feasible=False, error=f'--waypoints: no waypoint {unknown} in {name} '
+                   f'(it has {ws.waypoint_ids})')
+        log(f'[{name}] {row["error"]}')
+        return row
     if args.check:
         # the trainer's feasibility step (train_policies --check), every waypoint
         check = pipeline.check_workspace(ws, config=config, jobs=args.jobs,
-                                         log=lambda m: log(f'  [{name}] {m}'))
+                                         log=lambda m: log(f'  [{name}] {m}'),
+                                         waypoints=args.waypoints)
+        if args.waypoints:
+            row['part'] = [c['id'] for c in check]
         failed = [c for c in check if not c['feasible']]
         row['feasible'] = not failed
         margins = [c['dense_worst_margin'] for c in check if c['feasible']]
@@ -339,7 +395,7 @@ def format_row(row):
         'map': row['map'], 'kind': row.get('kind', '-'),
         'size m': f'{size[0]:.1f}x{size[1]:.1f}' if size else '-',
         'feasible': '-' if feasible is None else ('yes' if feasible else 'NO'),
-        'left': f'{traj["left"]}/{traj["trials"]}' if traj else '-',
+        'left': f'{traj["left"]}/{traj.get("judged", traj["trials"])}' if traj else '-',
     }
     keys = {'r m': 'robot_radius', 'bound m': 'boundary_m', 'holes': 'holes',
             'panels': 'panels', 'margin': 'worst_margin', 's/wp': 's_per_waypoint',
@@ -350,6 +406,8 @@ def format_row(row):
         text = cells[title] if title in cells else _cell(row, keys[title], fmt)
         out.append(f'{text:>{width}}' if title != 'map' else f'{text:<{width}}')
     line = ' '.join(out)
+    if row.get('part'):
+        line += f'  only waypoints {",".join(map(str, row["part"]))}'
     if row.get('error'):
         line += f'  {row["error"][:160]}'
     return line
@@ -398,6 +456,10 @@ def main(argv=None):
                         help='train each map into DIR/<map> and keep it: a later run with '
                         'the same settings reuses the waypoints finished there, also by an '
                         'interrupted run (default: a temporary directory per map)')
+    parser.add_argument('--waypoints', type=parse_ids, metavar='IDS',
+                        help='comma-separated waypoint ids: train (or reuse from --keep) and '
+                        'judge these only, the columns of the cost matrix they are the goals '
+                        'of (one map at a time)')
     parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
                         help='a training setting for every map (repeatable), e.g. '
                         '--set circulation=true')
@@ -408,6 +470,8 @@ def main(argv=None):
         names = [n.strip() for n in args.maps.split(',') if n.strip()]
     else:
         names = map_suite.names(args.count)
+    if args.waypoints and len(names) != 1:
+        parser.error('--waypoints needs exactly one map in --maps')
     with tempfile.TemporaryDirectory(prefix='bench_maps_') as tmp:
         cache = args.cache or tmp
         print(' '.join(f'{t:<{w}}' if t == 'map' else f'{t:>{w}}' for t, w, _ in COLUMNS),

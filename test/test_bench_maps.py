@@ -93,3 +93,49 @@ def test_a_kept_map_is_trained_once_and_judged_again_the_same(tmp_path, capsys):
     for key in ('s_per_waypoint', 'worst_margin', 'cost_ratio_mean', 'cost_ratio_worst'):
         assert second[key] == first[key], key
     assert second['train_s'] < first['train_s']
+
+
+def test_a_part_of_a_map_judges_the_same_columns_and_pairs_as_the_whole(tmp_path, capsys):
+    keep = tmp_path / 'kept'
+    common = ['--maps', 'paper', '--method', 'initial', '--trials', '60',
+              '--vstar-resolution', '0.1', '--vstar-shifts', '1', '--keep', str(keep)]
+    rows = {}
+    for name, extra in (('part', ['--waypoints', '4,2']), ('whole', [])):
+        out = tmp_path / f'{name}.json'
+        assert BENCH['main'](common + extra + ['--json', str(out)]) == 0
+        rows[name] = json.loads(out.read_text())['rows'][0]
+    captured = capsys.readouterr()
+    part, whole = rows['part'], rows['whole']
+    assert part['part'] == [2, 4] and 'part' not in whole
+    assert 'only waypoints 2,4' in captured.out
+    # a part writes no manifest; the whole run reused the part's two waypoints from the
+    # checkpoint and trained the other two
+    assert captured.err.count('finished by an interrupted run, reused') == 2
+    assert part['feasible'] is True and whole['feasible'] is True
+    assert sorted(part['cost_ratio_by_goal']) == ['2', '4']
+    assert sorted(whole['cost_ratio_by_goal']) == ['1', '2', '3', '4']
+    for wid in ('2', '4'):
+        p, w = part['cost_ratio_by_goal'][wid], whole['cost_ratio_by_goal'][wid]
+        assert p['n'] == w['n'] == 3
+        assert p['mean'] == pytest.approx(w['mean'], rel=1e-9)
+        assert p['worst'] == pytest.approx(w['worst'], rel=1e-9)
+    # the whole map's figures are those of its columns put together
+    cols = whole['cost_ratio_by_goal'].values()
+    assert whole['cost_ratio_mean'] == pytest.approx(
+        sum(c['mean'] * c['n'] for c in cols) / sum(c['n'] for c in cols), rel=1e-9)
+    assert whole['cost_ratio_worst'] == max(c['worst'] for c in cols)
+    assert part['cost_ratio_worst'] == max(c['worst'] for c in
+                                           part['cost_ratio_by_goal'].values())
+    pt, wt = part['trajectories'], whole['trajectories']
+    assert sorted(pt['trials_by_waypoint']) == ['2', '4']
+    for key in ('trials_by_waypoint', 'left_by_waypoint', 'timed_out_by_waypoint'):
+        assert pt[key] == {w: wt[key][w] for w in ('2', '4')}, key
+    assert pt['trials'] == wt['trials'] == 60
+    assert 0 < pt['judged'] == sum(pt['trials_by_waypoint'].values()) < 60
+    assert wt['judged'] == 60
+
+
+def test_a_part_naming_an_unknown_waypoint_is_a_row_with_the_reason(capsys):
+    assert BENCH['main'](['--check', '--maps', 'paper', '--waypoints', '2,9']) == 0
+    line = capsys.readouterr().out.strip().splitlines()[1]
+    assert line.startswith('paper') and 'no waypoint [9] in paper' in line

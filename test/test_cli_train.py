@@ -146,3 +146,14 @@ def test_progress_bars_on_a_terminal_and_stage_lines_off_it():
     assert len(text) == 2
     assert text[0].startswith('[waypoint 1] 1/4 stages (round 1)') and 's left' in text[0]
     assert text[1].startswith('[waypoint 1] 4/4 stages (done)') and 'left' not in text[1]
+
+
+def test_check_with_waypoints_checks_those_only(hard_yaml, tmp_path, capsys, monkeypatch):
+    # waypoint 2 fails and 1 passes in the whole check above; asked for 1 alone, the
+    # check does not reach 2 and so succeeds
+    monkeypatch.chdir(tmp_path)
+    assert train.main([str(hard_yaml), '--check', '--waypoints', '1']) == 0
+    out = capsys.readouterr().out
+    assert 'checking' in out and '1 of 4 waypoints' in out
+    assert '1 of 1 waypoints feasible' in out
+    assert 'waypoint 1: feasible' in out and 'waypoint 2' not in out

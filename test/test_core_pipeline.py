@@ -88,3 +88,23 @@ def test_a_dense_failure_between_training_goals_adds_goals(tmp_path):
     assert len(dense_check_goals(ws.waypoint(2), finer)) == 25
     panels, _ = build_basis(ws, config)
     assert dense_check(policy, panels, ws.waypoint(2), finer).passed
+
+
+def test_a_part_leaves_an_existing_manifest_alone(tmp_path, paper_policy_dir, paper_workspace,
+                                                  paper_config):
+    directory, old_set, _ = paper_policy_dir
+    work = tmp_path / 'policies'
+    shutil.copytree(directory, work)
+    manifest = (work / 'manifest.json').read_bytes()
+    with pytest.raises(ValueError, match=r'no waypoint \[9\]'):
+        train_workspace(paper_workspace, work, config=replace(paper_config, method='initial'),
+                        only=[9], log=lambda m: None)
+    # a new seed: waypoint 3 is trained again, into the checkpoint only
+    part = train_workspace(paper_workspace, work, config=replace(paper_config, method='initial'),
+                           seed=5, only=[3], log=lambda m: None)
+    assert part.waypoint_ids == [3] and part.manifest['partial'] is True
+    assert [e['id'] for e in part.manifest['waypoints']] == [3]
+    assert (work / 'manifest.json').read_bytes() == manifest
+    checkpoint = json.loads((work / 'checkpoint.json').read_text())
+    assert [e['id'] for e in checkpoint['waypoints']] == [3]
+    assert PolicySet.load(work).waypoint_ids == old_set.waypoint_ids

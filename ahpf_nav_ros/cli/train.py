@@ -44,7 +44,8 @@ def build_parser():
                              "'initial' (safe minimum-norm policy only); default: the "
                              "workspace file's training.method, else qp")
     parser.add_argument('--waypoints', type=parse_ids,
-                        help='comma-separated ids to retrain even if up to date')
+                        help='comma-separated ids to retrain even if up to date; with '
+                             '--check, the waypoints to check (default: all)')
     parser.add_argument('--no-progress', action='store_true',
                         help='no progress bars or stage lines, only the log')
     return parser
@@ -84,9 +85,11 @@ def main(argv=None):
 def _check(workspace, config, args):
     from ahpf_nav_ros.core.pipeline import check_workspace, memory_text
 
-    print(f'checking {workspace.name}: {len(workspace.waypoints)} waypoints', flush=True)
+    count = len(args.waypoints) if args.waypoints else len(workspace.waypoints)
+    print(f'checking {workspace.name}: {count} of {len(workspace.waypoints)} waypoints',
+          flush=True)
     results = check_workspace(workspace, config, jobs=args.jobs, scheduler=args.scheduler,
-                              log=lambda m: None)
+                              log=lambda m: None, waypoints=args.waypoints)
     bad = 0
     for r in results:
         if r['feasible']:

@@ -21,7 +21,7 @@ def waypoint_points(workspace, points=None):
     return out
 
 
-def transition_costs(workspace, policies, config, points=None):
+def transition_costs(workspace, policies, config, points=None, all_starts=False):
     """Cost of every transition ``i -> j`` under the policy of ``j``.
 
     Parameters
@@ -35,6 +35,10 @@ def transition_costs(workspace, policies, config, points=None):
     points : dict of int -> (2,), optional
         Start / goal point per waypoint (default: region centres), e.g.
         :data:`PAPER_DISTURBED_GOALS`.
+    all_starts : bool
+        Start also from the waypoints without a policy (their rows are NaN otherwise):
+        the whole columns of the waypoints that have one, for a map measured a few
+        waypoints at a time. A column depends on its own policy only.
 
     Returns
     -------
@@ -53,7 +57,7 @@ def transition_costs(workspace, policies, config, points=None):
     for j, wid in enumerate(ids):
         if wid not in policies:
             continue
-        rows = [i for i in range(n) if i != j and ids[i] in policies]
+        rows = [i for i in range(n) if i != j and (all_starts or ids[i] in policies)]
         if not rows:
             continue
         starts = np.array([ref[ids[i]] for i in rows])

@@ -336,8 +336,11 @@ def _run(workspace, job, ids, args, jobs, scheduler, log, progress, dask_local=F
     return results, runner.name
 
 
-def check_workspace(workspace, config=None, jobs=1, scheduler=None, log=_print):
+def check_workspace(workspace, config=None, jobs=1, scheduler=None, log=_print,
+                    waypoints=None):
     """:func:`check_waypoint` for every waypoint (``train_policies --check``).
+
+    ``waypoints`` (ids, optional) checks those only.
 
     Returns
     -------
@@ -345,9 +348,10 @@ def check_workspace(workspace, config=None, jobs=1, scheduler=None, log=_print):
         In workspace order.
     """
     config = config or workspace.training_config
-    results, _ = _run(workspace, _check_job, workspace.waypoint_ids, (config.to_dict(),),
+    ids = [wid for wid in workspace.waypoint_ids if waypoints is None or wid in waypoints]
+    results, _ = _run(workspace, _check_job, ids, (config.to_dict(),),
                       jobs, scheduler, log, None, lost=_lost_check)
-    return [results[wid] for wid in workspace.waypoint_ids]
+    return [results[wid] for wid in ids]
 
 
 #: Waypoints a run has finished so far, for a later run if this one is interrupted
@@ -400,7 +404,7 @@ def _reusable(out_dir, manifest, settings_hash):
 
 
 def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=None,
-                    log=_print, scheduler=None, progress=None, dask_local=False):
+                    log=_print, scheduler=None, progress=None, dask_local=False, only=None):
     """Train a workspace's waypoints and write the policy directory.
 
     Parameters
@@ -425,11 +429,22 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
         ``progress(event)`` with ``wid``, ``done``, ``total``, ``text`` per stage.
     dask_local : bool
         With ``jobs > 1``: a Dask LocalCluster instead of a process pool.
+    only : list of int, optional
+        Train (or reuse) these waypoints and no others. A part of a directory is not a
+        policy directory, so no manifest is written: the waypoints go to the checkpoint,
+        which a later run with the same settings reuses, as it does an interrupted run's.
+        For measuring a map that takes longer than a sitting a few waypoints at a time.
 
     Returns
     -------
     PolicySet
-        Failed waypoints are in its ``failed``.
+        Failed waypoints are in its ``failed``. With ``only``: those waypoints, and a
+        ``manifest`` holding only their ``waypoints`` entries and ``partial: True``.
+
+    Raises
+    ------
+    ValueError
+        If ``only`` names a waypoint the workspace does not have.
     """
     config = config or workspace.training_config
     out_dir = os.fspath(out_dir)
@@ -449,8 +464,13 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
                if wid not in reuse}
     reuse.update(resumed)
     ids = workspace.waypoint_ids
-    todo = [wid for wid in ids if wid not in reuse or (waypoints and wid in waypoints)]
-    for wid in ids:
+    if only is not None:
+        unknown = sorted(set(only) - set(ids))
+        if unknown:
+            raise ValueError(f'no waypoint {unknown} in {workspace.name} (it has {ids})')
+    wanted = [wid for wid in ids if only is None or wid in only]
+    todo = [wid for wid in wanted if wid not in reuse or (waypoints and wid in waypoints)]
+    for wid in wanted:
         if wid not in todo:
             log(f'[waypoint {wid}] ' + ('finished by an interrupted run, reused'
                                         if wid in resumed else 'up to date, reused'))
@@ -480,7 +500,7 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
     train_time = time.perf_counter() - t0
 
     initial, final, entries = {}, {}, []
-    for wid in ids:
+    for wid in wanted:
         outcome = outcomes.get(wid)
         if outcome is not None and outcome['status'] == FAILED:
             entries.append({'id': wid, 'status': FAILED, 'error': outcome['error'],
@@ -498,6 +518,13 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
         entries.append(entry)
     failed = [e['id'] for e in entries if e.get('status') == FAILED]
     trained = [wid for wid in ids if wid in final]
+    if only is not None:
+        log(f'kept {len(trained)} of {len(ids)} waypoints in {out_dir} ({CHECKPOINT}, no '
+            f'manifest: a part)' + (f', failed: {failed}' if failed else '')
+            + f', {train_time:.1f} s training')
+        return PolicySet(workspace, final, manifest={'partial': True, 'waypoints': entries},
+                         failed={e['id']: e['error'] for e in entries
+                                 if e.get('status') == FAILED})
 
     log('transition costs (initial and final policies) ...')
     _, c_init, s_init = cost_tables.transition_costs(workspace, initial, config)

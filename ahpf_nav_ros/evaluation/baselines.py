@@ -25,8 +25,11 @@ def _stderr(message):
     print(message, file=sys.stderr, flush=True)
 
 
-def v_star_matrix(workspace, ids, points, resolution, shifts, log=_stderr, label=''):
+def v_star_matrix(workspace, ids, points, resolution, shifts, log=_stderr, label='',
+                  goals=None):
     """V* between every ordered pair of points, and its relative change h -> h/2.
+
+    ``goals`` (ids, optional) limits it to those columns: the others stay NaN.
 
     Returns
     -------
@@ -40,7 +43,7 @@ def v_star_matrix(workspace, ids, points, resolution, shifts, log=_stderr, label
     notes = []
     for j, wid in enumerate(ids):
         rows = [i for i in range(n) if i != j]
-        if not rows:
+        if not rows or (goals is not None and wid not in goals):
             continue
         starts = np.array([points[ids[i]] for i in rows])
         t0 = time.perf_counter()
