@@ -52,7 +52,6 @@ from ahpf_nav_ros.cli.common import parse_ids
 from ahpf_nav_ros.core import map_suite, pipeline
 from ahpf_nav_ros.core.basis import build_basis
 from ahpf_nav_ros.core.costs import transition_costs
-from ahpf_nav_ros.core.policy_set import PolicySet
 from ahpf_nav_ros.core.rollout import LEFT_WORKSPACE, TIMED_OUT, policy_field, rollout
 from ahpf_nav_ros.evaluation.baselines import v_star_matrix
 from ahpf_nav_ros.evaluation.cycles import ratio_stats
@@ -259,9 +258,10 @@ def train_and_judge(entry, args, row, config):
     with policy_dir(entry, args) as out:
         t0 = time.perf_counter()
         try:
-            partial = pipeline.train_workspace(ws, out, config=config, seed=args.seed,
-                                               jobs=args.jobs, only=part,
-                                               log=lambda m: log(f'  [{entry.name}] {m}'))
+            # the directory as loaded and verified, or with ``only`` the part trained
+            policy_set = pipeline.train_workspace(ws, out, config=config, seed=args.seed,
+                                                  jobs=args.jobs, only=part,
+                                                  log=lambda m: log(f'  [{entry.name}] {m}'))
         except Exception as exc:  # noqa: BLE001 - any failure is a row, not a crash
             text = f'{type(exc).__name__}: {exc}'.strip().splitlines()
             row.update(feasible=False, error=text[0] if text else type(exc).__name__,
@@ -269,7 +269,6 @@ def train_and_judge(entry, args, row, config):
             log(f'[{entry.name}] training failed: {row["error"]}')
             return
         row['train_s'] = time.perf_counter() - t0
-        policy_set = partial if part else PolicySet.load(out)
         manifest = policy_set.manifest
     if part:
         row['part'] = [w for w in ws.waypoint_ids if w in part]
@@ -297,9 +296,11 @@ def train_and_judge(entry, args, row, config):
         ids, costs, _ = transition_costs(ws, policy_set.policies, config, all_starts=True)
     else:
         ids, costs = policy_set.transition_costs('final')
-    goals = policy_set.waypoint_ids
+    # a whole run's V* has every column, also those of failed waypoints (counted as
+    # failed transitions); a part's only its own
+    goals = row.get('part')
     centres = {wp.id: np.asarray(wp.center, dtype=float) for wp in ws.waypoints}
-    log(f'[{entry.name}] V* by fast marching ({len(goals)} goals) ...')
+    log(f'[{entry.name}] V* by fast marching ({len(goals or ids)} goals) ...')
     v_star, _, notes = v_star_matrix(ws, ids, centres, args.vstar_resolution,
                                      args.vstar_shifts, log=log, label=entry.name,
                                      goals=goals)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from ahpf_nav_ros.core.pipeline import train_workspace
+from ahpf_nav_ros.core.pipeline import check_workspace, train_workspace
 from ahpf_nav_ros.core.policy_set import PolicySet
 from conftest import PAPER_YAML
 
@@ -99,6 +99,8 @@ def test_a_part_leaves_an_existing_manifest_alone(tmp_path, paper_policy_dir, pa
     with pytest.raises(ValueError, match=r'no waypoint \[9\]'):
         train_workspace(paper_workspace, work, config=replace(paper_config, method='initial'),
                         only=[9], log=lambda m: None)
+    with pytest.raises(ValueError, match=r'no waypoint \[9\]'):
+        check_workspace(paper_workspace, waypoints=[1, 9], log=lambda m: None)
     # a new seed: waypoint 3 is trained again, into the checkpoint only
     part = train_workspace(paper_workspace, work, config=replace(paper_config, method='initial'),
                            seed=5, only=[3], log=lambda m: None)

@@ -336,11 +336,26 @@ def _run(workspace, job, ids, args, jobs, scheduler, log, progress, dask_local=F
     return results, runner.name
 
 
+def _selected(workspace, ids):
+    """The workspace's waypoint ids (workspace order) that are in ``ids``, all if None.
+
+    Raises
+    ------
+    ValueError
+        If ``ids`` names a waypoint the workspace does not have.
+    """
+    known = workspace.waypoint_ids
+    unknown = sorted(set(ids or []) - set(known))
+    if unknown:
+        raise ValueError(f'no waypoint {unknown} in {workspace.name} (it has {known})')
+    return [wid for wid in known if ids is None or wid in ids]
+
+
 def check_workspace(workspace, config=None, jobs=1, scheduler=None, log=_print,
                     waypoints=None):
     """:func:`check_waypoint` for every waypoint (``train_policies --check``).
 
-    ``waypoints`` (ids, optional) checks those only.
+    ``waypoints`` (ids, optional) checks those only; an unknown id is a ValueError.
 
     Returns
     -------
@@ -348,7 +363,7 @@ def check_workspace(workspace, config=None, jobs=1, scheduler=None, log=_print,
         In workspace order.
     """
     config = config or workspace.training_config
-    ids = [wid for wid in workspace.waypoint_ids if waypoints is None or wid in waypoints]
+    ids = _selected(workspace, waypoints)
     results, _ = _run(workspace, _check_job, ids, (config.to_dict(),),
                       jobs, scheduler, log, None, lost=_lost_check)
     return [results[wid] for wid in ids]
@@ -464,11 +479,7 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
                if wid not in reuse}
     reuse.update(resumed)
     ids = workspace.waypoint_ids
-    if only is not None:
-        unknown = sorted(set(only) - set(ids))
-        if unknown:
-            raise ValueError(f'no waypoint {unknown} in {workspace.name} (it has {ids})')
-    wanted = [wid for wid in ids if only is None or wid in only]
+    wanted = _selected(workspace, only)
     todo = [wid for wid in wanted if wid not in reuse or (waypoints and wid in waypoints)]
     for wid in wanted:
         if wid not in todo:
@@ -516,15 +527,15 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
             final_pol = load_policy_file(os.path.join(out_dir, entry['file']), entry['sha256'])
         initial[wid], final[wid] = init_pol, final_pol
         entries.append(entry)
-    failed = [e['id'] for e in entries if e.get('status') == FAILED]
+    failures = {e['id']: e['error'] for e in entries if e.get('status') == FAILED}
+    failed = list(failures)
     trained = [wid for wid in ids if wid in final]
     if only is not None:
         log(f'kept {len(trained)} of {len(ids)} waypoints in {out_dir} ({CHECKPOINT}, no '
             f'manifest: a part)' + (f', failed: {failed}' if failed else '')
             + f', {train_time:.1f} s training')
         return PolicySet(workspace, final, manifest={'partial': True, 'waypoints': entries},
-                         failed={e['id']: e['error'] for e in entries
-                                 if e.get('status') == FAILED})
+                         failed=failures)
 
     log('transition costs (initial and final policies) ...')
     _, c_init, s_init = cost_tables.transition_costs(workspace, initial, config)
