@@ -455,7 +455,7 @@ def no_progress(costs, tolerance, rounds=STALE_ROUNDS):
 
 
 def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=print,
-                    constraints=None, dense=None, progress=None):
+                    constraints=None, dense=None, progress=None, resume=None, on_round=None):
     """Optimise one waypoint's policy by policy iteration.
 
     Parameters
@@ -475,6 +475,15 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
         The dense check's sample (computed if not given).
     progress : callable, optional
         ``progress(rounds_done, text)`` after the eikonal fit and each round.
+    resume : dict, optional
+        A state ``on_round`` was given: continue after its round, with its
+        ``constraints``, as if never stopped (:mod:`.waypoint_state`).
+    on_round : callable, optional
+        ``on_round(state)`` after the stages before the first round (``round`` 0) and
+        after each round: a dict with ``round``, ``W_current`` and ``W_best`` (free
+        weights, shape (K_c + 1, K + H)), ``best_cost``, ``costs``, ``history``,
+        ``timings``, ``search``, ``elapsed_s`` and ``constraints``
+        (:class:`.safety.SafetyConstraints`, not a copy), everything later rounds use.
 
     Returns
     -------
@@ -487,6 +496,82 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
     t0 = time.perf_counter()
     ctx = _Context(workspace, initial, panels, waypoint, config, seed, dense=dense,
                    constraints=constraints)
+    if resume is None:
+        history, costs, search, best, best_cost, current, res, goals_per = \
+            _first_stages(ctx, initial, config, t0, log, progress)
+        first = 1
+    else:
+        # the rollouts of the current policy give the next round's targets: rolled out
+        # again (deterministic, a few per cent of a round) rather than stored
+        ctx.constraints = resume['constraints']
+        ctx.timings.update(resume['timings'])
+        t0 -= resume['elapsed_s']
+        history, costs, search = list(resume['history']), list(resume['costs']), \
+            resume['search']
+        best = initial.with_weights(resume['W_best'])
+        best_cost = resume['best_cost']
+        current = initial.with_weights(resume['W_current'])
+        _, res, goals_per = ctx.evaluate(current)
+        first = resume['round'] + 1
+        log(f'resumed after round {resume["round"]}: best mean cost {best_cost:.3f}')
+
+    def finished(it):
+        if on_round is not None:
+            on_round({'round': it, 'W_current': current.W_free, 'W_best': best.W_free,
+                      'best_cost': best_cost, 'costs': costs, 'history': history,
+                      'timings': dict(ctx.timings), 'search': search,
+                      'elapsed_s': time.perf_counter() - t0,
+                      'constraints': ctx.constraints})
+
+    if resume is None:
+        finished(0)
+    for it in range(first, config.iterations + 1):
+        with ctx.timed('targets_s'):
+            targets, valid = ctx.targets_from_rollouts(res, goals_per)
+        try:
+            if config.method == 'pgd':
+                with ctx.timed('fits_s'):
+                    W_new = _pgd_steps(ctx, current.W_free, targets, valid)
+            else:
+                W_new = ctx.fit(targets, valid, current.W_free)
+        except InfeasibleError:
+            # the rows grew with the fits' cuts until no field meets them all: the
+            # policies found so far are safe, so stop improving and keep the best
+            log(f'iteration {it}: the improvement step is infeasible; stopping')
+            break
+        W, step = ctx.safe_step(current.W_free, W_new, config.damping)
+        candidate = initial.with_weights(W)
+        cost, res_c, goals_c = ctx.evaluate(candidate)
+        history.append({'iteration': it, 'label': config.method, 'mean_cost': cost,
+                        'step': step, 'time_s': time.perf_counter() - t0})
+        log(f'iteration {it} ({config.method}, step {step:.2f}): mean cost {cost:.3f}')
+        current, res, goals_per = candidate, res_c, goals_c
+        costs.append(cost)
+        if cost < best_cost:
+            best, best_cost = candidate, cost
+        stop = no_progress(costs, config.convergence_tolerance)
+        if not stop and it < config.iterations:
+            finished(it)
+        if progress:
+            progress(it + (config.warm_start == 'eikonal'), f'round {it}: mean cost {cost:.3f}')
+        if stop:
+            break
+    info = {'history': history, 'best_mean_cost': best_cost,
+            'initial_mean_cost': history[0]['mean_cost'], 'method': config.method,
+            'warm_start': config.warm_start, 'time_s': time.perf_counter() - t0,
+            'timings': dict(ctx.timings)}
+    if search is not None:
+        info['circulation'] = search
+    return best, info
+
+
+def _first_stages(ctx, initial, config, t0, log, progress):
+    """Evaluate the initial policy, then the circulation search and the eikonal fit.
+
+    Returns
+    -------
+    history, costs, search, best, best_cost, current, res, goals_per
+    """
     history = []
     best_cost, res, goals_per = ctx.evaluate(initial)
     best = initial
@@ -517,42 +602,7 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
         if cost < best_cost:
             best, best_cost, res, goals_per = candidate, cost, res_c, goals_c
             current = candidate
-    costs = [best_cost]
-    for it in range(1, config.iterations + 1):
-        with ctx.timed('targets_s'):
-            targets, valid = ctx.targets_from_rollouts(res, goals_per)
-        try:
-            if config.method == 'pgd':
-                with ctx.timed('fits_s'):
-                    W_new = _pgd_steps(ctx, current.W_free, targets, valid)
-            else:
-                W_new = ctx.fit(targets, valid, current.W_free)
-        except InfeasibleError:
-            # the rows grew with the fits' cuts until no field meets them all: the
-            # policies found so far are safe, so stop improving and keep the best
-            log(f'iteration {it}: the improvement step is infeasible; stopping')
-            break
-        W, step = ctx.safe_step(current.W_free, W_new, config.damping)
-        candidate = initial.with_weights(W)
-        cost, res_c, goals_c = ctx.evaluate(candidate)
-        history.append({'iteration': it, 'label': config.method, 'mean_cost': cost,
-                        'step': step, 'time_s': time.perf_counter() - t0})
-        log(f'iteration {it} ({config.method}, step {step:.2f}): mean cost {cost:.3f}')
-        if progress:
-            progress(it + (config.warm_start == 'eikonal'), f'round {it}: mean cost {cost:.3f}')
-        current, res, goals_per = candidate, res_c, goals_c
-        costs.append(cost)
-        if cost < best_cost:
-            best, best_cost = candidate, cost
-        if no_progress(costs, config.convergence_tolerance):
-            break
-    info = {'history': history, 'best_mean_cost': best_cost,
-            'initial_mean_cost': history[0]['mean_cost'], 'method': config.method,
-            'warm_start': config.warm_start, 'time_s': time.perf_counter() - t0,
-            'timings': dict(ctx.timings)}
-    if search is not None:
-        info['circulation'] = search
-    return best, info
+    return history, [best_cost], search, best, best_cost, current, res, goals_per
 
 
 # ------------------------------------------------------------- circulation search

@@ -30,6 +30,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ahpf_nav_ros.core import costs as cost_tables
+from ahpf_nav_ros.core import waypoint_state
 from ahpf_nav_ros.core.basis import build_basis
 from ahpf_nav_ros.core.config import TrainingConfig
 from ahpf_nav_ros.core.executors import emit, make_runner
@@ -74,7 +75,7 @@ def stages(config):
     return 1 + config.iterations + (1 if config.warm_start == 'eikonal' else 0)
 
 
-def train_waypoint(workspace, wid, config, seed=0, log=_print, progress=None):
+def train_waypoint(workspace, wid, config, seed=0, log=_print, progress=None, state=None):
     """Train one waypoint (BLAS single-threaded, see :func:`_train_waypoint`).
 
     Parameters
@@ -86,6 +87,11 @@ def train_waypoint(workspace, wid, config, seed=0, log=_print, progress=None):
     log : callable
     progress : callable, optional
         ``progress(done, total, text)`` after each stage (:func:`stages`).
+    state : str or os.PathLike, optional
+        A file for the waypoint's state after each finished stage
+        (:mod:`.waypoint_state`): if it holds the state of a run with the same
+        workspace, settings, seed and waypoint, training continues from there, with
+        the same result as if it had never stopped. Removed when the waypoint is done.
 
     Returns
     -------
@@ -105,7 +111,7 @@ def train_waypoint(workspace, wid, config, seed=0, log=_print, progress=None):
     # with them. Measured on 2 cores with another job running: B^T B for 4,600 x 118
     # took 96-137 ms with OpenBLAS's threads and 4 ms on one.
     with threadpool_limits(limits=1, user_api='blas'):
-        return _train_waypoint(workspace, wid, config, seed, log, progress)
+        return _train_waypoint(workspace, wid, config, seed, log, progress, state)
 
 
 def _safe_initial(workspace, wid, config, log):
@@ -113,7 +119,8 @@ def _safe_initial(workspace, wid, config, log):
 
     Returns
     -------
-    panels, basis, dense, initial, init_info, refinements
+    panels, basis, dense, initial, init_info, refinements, refine
+        ``refine``: the refinements ``build_basis`` was given, to build the basis again.
     """
     waypoint = workspace.waypoint(wid)
     refine = []
@@ -131,7 +138,8 @@ def _safe_initial(workspace, wid, config, log):
                 dense=dense, speed_law=config.speed_law,
                 gain=np.sqrt(workspace.alpha / workspace.beta))
             init_info['rbf_grid'] = config.rbf_grid
-            return panels, basis, dense, initial, init_info, len(refine) + goal_steps
+            return (panels, basis, dense, initial, init_info, len(refine) + goal_steps,
+                    refine)
         except UnsafeWaypointError as exc:
             if len(refine) + goal_steps >= config.refine_rounds:
                 raise
@@ -161,20 +169,56 @@ def _between_training_goals(waypoint, config, goal):
     return bool(np.min(np.linalg.norm(centres - np.asarray(goal)[None], axis=1)) > 1e-9)
 
 
-def _train_waypoint(workspace, wid, config, seed, log, progress):
+def _stored(state_file, key, log, wid):
+    """The state of an interrupted run of this waypoint, or None."""
+    if state_file is None:
+        return None
+    found, why = waypoint_state.load_state(state_file, key)
+    if found is None and why:
+        log(f'[waypoint {wid}] {state_file} not used: {why}; training from the start')
+    return found
+
+
+def _train_waypoint(workspace, wid, config, seed, log, progress, state_file=None):
     t0 = time.perf_counter()
     total = stages(config)
     if progress:
         progress(0, total, 'started')
     waypoint = workspace.waypoint(wid)
-    panels, basis, dense, initial, init_info, refinements = _safe_initial(workspace, wid,
-                                                                          config, log)
+    key = waypoint_state.state_key(workspace, config, seed, wid)
+    stored = _stored(state_file, key, log, wid)
+    keep = state_file is not None and config.method != 'initial'
+    resume = None
+    if stored is None:
+        panels, basis, dense, initial, init_info, refinements, refine = _safe_initial(
+            workspace, wid, config, log)
+        constraints = init_info.pop('constraints')
+    else:
+        # the panels and the dense sample are built again as the first run built them
+        t0 -= stored.elapsed_s
+        refine, refinements = stored.refine, stored.refinements
+        panels, _ = build_basis(workspace, config, refine)
+        initial, init_info, constraints = stored.initial, stored.init_info, stored.constraints
+        dense = dense_sample(initial.basis, panels, config)
+        if stored.optimiser is not None:
+            resume = dict(stored.optimiser, constraints=constraints)
+        log(f'[waypoint {wid}] resumed from {state_file}: the initial policy'
+            + ('' if resume is None else f' and {resume["round"]} improvement rounds')
+            + ' of an interrupted run')
+
+    def save(constraints, optimiser=None):
+        if keep:
+            waypoint_state.save_state(state_file, waypoint_state.WaypointState(
+                key, refine, refinements, init_info, initial, constraints, optimiser,
+                elapsed_s=time.perf_counter() - t0))
+
+    if stored is None:
+        save(constraints)
     # the dense check and the optimiser use the goal grid the initial policy needed
     config = replace(config, rbf_grid=init_info['rbf_grid'])
     if progress:
         progress(1, total, 'initial policy')
-    constraints = init_info.pop('constraints')
-    info = {'initial': init_info, 'basis_size': len(basis), 'panels': len(panels),
+    info = {'initial': init_info, 'basis_size': len(initial.basis), 'panels': len(panels),
             'method': config.method,
             'refinements': refinements}
     final = initial
@@ -185,11 +229,18 @@ def _train_waypoint(workspace, wid, config, seed, log, progress):
             if progress:
                 progress(min(1 + done, total), total, text)
 
-        final, opt_info = optimise_policy(workspace, initial, panels, waypoint, config,
-                                          seed=seed, log=lambda m: log(f'[waypoint {wid}] {m}'),
-                                          constraints=constraints, dense=dense,
-                                          progress=step)
+        def on_round(opt_state):
+            opt_state = dict(opt_state)
+            save(opt_state.pop('constraints'), opt_state)
+
+        final, opt_info = optimise_policy(
+            workspace, initial, panels, waypoint, config, seed=seed,
+            log=lambda m: log(f'[waypoint {wid}] {m}'), constraints=constraints, dense=dense,
+            progress=step, resume=resume, on_round=on_round)
         info['optimiser'] = opt_info
+    if stored is not None:
+        # what this run did not do itself (the manifest's record of the resumption)
+        info['resumed_after_round'] = None if resume is None else resume['round']
     report = dense_check(final, panels, waypoint, config, sample=dense)
     if not report.passed:
         log(f'[waypoint {wid}] final policy failed the dense check '
@@ -205,6 +256,8 @@ def _train_waypoint(workspace, wid, config, seed, log, progress):
         + memory_text(info['peak_memory_gb']))
     if progress:
         progress(total, total, 'done')
+    if state_file is not None and os.path.exists(state_file):
+        os.unlink(state_file)
     return initial, final, info
 
 
@@ -228,7 +281,8 @@ def check_waypoint(workspace, wid, config, log=_print):
         t0 = time.perf_counter()
         out = {'id': wid}
         try:
-            panels, _, _, _, info, refinements = _safe_initial(workspace, wid, config, log)
+            panels, _, _, _, info, refinements, _ = _safe_initial(workspace, wid, config,
+                                                                  log)
         except UnsafeWaypointError as exc:
             out.update(feasible=False, error=exc.summary(), details=exc.to_dict())
         else:
@@ -250,8 +304,12 @@ def _event_log(wid):
     return lambda message: emit({'kind': 'log', 'wid': wid, 'text': message})
 
 
-def _train_job(ws_dict, wid, cfg_dict, seed):
-    """A waypoint's training as a worker runs it: events out, arrays back."""
+def _train_job(ws_dict, wid, cfg_dict, seed, out_dir=None):
+    """A waypoint's training as a worker runs it: events out, arrays back.
+
+    With ``out_dir`` (a policy directory this worker can write) the waypoint keeps its
+    state there between stages (:mod:`.waypoint_state`).
+    """
     workspace = Workspace.from_dict(ws_dict)
     config = TrainingConfig(**cfg_dict)
     t0 = time.perf_counter()
@@ -261,8 +319,9 @@ def _train_job(ws_dict, wid, cfg_dict, seed):
         emit({'kind': 'progress', 'wid': wid, 'done': done, 'total': total, 'text': text})
 
     try:
+        state = None if out_dir is None else waypoint_state.state_path(out_dir, wid)
         initial, final, info = train_waypoint(workspace, wid, config, seed, log=log,
-                                              progress=progress)
+                                              progress=progress, state=state)
     except UnsafeWaypointError as exc:
         log(f'[waypoint {wid}] FAILED: {exc.summary()}')
         progress(stages(config), stages(config), 'failed')
@@ -505,9 +564,11 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
     t0 = time.perf_counter()
     outcomes, where = {}, 'nothing to train'
     if todo:
-        outcomes, where = _run(workspace, _train_job, todo, (config.to_dict(), seed), jobs,
-                               scheduler, log, progress, dask_local, lost=_lost_training,
-                               on_outcome=checkpoint)
+        # a Dask scheduler's workers may be other machines, without this directory
+        keep = os.path.abspath(out_dir) if scheduler is None else None
+        outcomes, where = _run(workspace, _train_job, todo, (config.to_dict(), seed, keep),
+                               jobs, scheduler, log, progress, dask_local,
+                               lost=_lost_training, on_outcome=checkpoint)
     train_time = time.perf_counter() - t0
 
     initial, final, entries = {}, {}, []
@@ -586,6 +647,11 @@ def _commit(out_dir, manifest):
     """Write the manifest (the commit; the policy files it names are written already),
     then drop stale files."""
     write_manifest(out_dir, manifest)
+    try:
+        # empty unless a waypoint's worker died (its state is kept for the next run)
+        os.rmdir(os.path.join(out_dir, waypoint_state.STATE_DIR))
+    except OSError:
+        pass
     keep = {e.get(k) for e in manifest['waypoints'] for k in ('file', 'initial_file')}
     for name in os.listdir(out_dir):
         if name.startswith('waypoint_') and name.endswith('.npz') and name not in keep:
