@@ -231,7 +231,7 @@ def test_a_fit_on_few_target_cells_is_solved_not_called_infeasible(tmp_path):
 
     ws = map_suite.load('gen-06', str(tmp_path)).workspace
     config = replace(ws.training_config, wall_doublets=False, speed_law='paper')
-    panels, _, dense, initial, info, _ = _safe_initial(ws, 1, config, log=lambda m: None)
+    panels, _, dense, initial, info, _, _ = _safe_initial(ws, 1, config, log=lambda m: None)
     ctx = _Context(ws, initial, panels, ws.waypoint(1), config, seed=0, dense=dense,
                    constraints=info['constraints'])
     _, res, goals_per = ctx.evaluate(initial)
