@@ -256,7 +256,8 @@ def _train_waypoint(workspace, wid, config, seed, log, progress, state_file=None
         + memory_text(info['peak_memory_gb']))
     if progress:
         progress(total, total, 'done')
-    if state_file is not None and os.path.exists(state_file):
+    if keep and os.path.exists(state_file):
+        # a state of other settings is left alone unless this run replaced it
         os.unlink(state_file)
     return initial, final, info
 
