@@ -24,10 +24,29 @@ def _stop_after(stage):
     return progress
 
 
+#: Settings whose later rounds carry other state: PGD's mini-batch draws, the
+#: circulation search's cuts and choice, the eikonal warm start.
+SETTINGS = {
+    'qp': {},
+    'pgd': {'method': 'pgd'},
+    'circulation, eikonal': {'circulation': True, 'warm_start': 'eikonal',
+                             'wall_doublets': False},
+}
+_RUNS = {}
+
+
+def _whole(workspace, config, name):
+    """Waypoint 3 trained in one go under ``SETTINGS[name]``: ``(initial, final, info)``."""
+    if name not in _RUNS:
+        _RUNS[name] = train_waypoint(workspace, WID, replace(config, **SETTINGS[name]),
+                                     seed=0, log=lambda m: None)
+    return _RUNS[name]
+
+
 @pytest.fixture(scope='module')
 def uninterrupted(paper_workspace, paper_config):
-    """Waypoint 3 of the paper map trained in one go: ``(initial, final, info)``."""
-    return train_waypoint(paper_workspace, WID, paper_config, seed=0, log=lambda m: None)
+    """Waypoint 3 of the paper map trained in one go with the defaults."""
+    return _whole(paper_workspace, paper_config, 'qp')
 
 
 def _same_policy(a, b):
@@ -37,33 +56,42 @@ def _same_policy(a, b):
         np.testing.assert_array_equal(value, b.basis.to_arrays()[key])
 
 
-@pytest.mark.parametrize('stage', [1, 2])
+@pytest.mark.parametrize('name, stage', [('qp', 1), ('qp', 2), ('qp', 3), ('pgd', 3),
+                                         ('circulation, eikonal', 3)])
 def test_a_resumed_waypoint_ends_with_the_policy_of_an_uninterrupted_run(
-        tmp_path, paper_workspace, paper_config, uninterrupted, stage):
-    # stage 1: the initial policy; stage 2: the first improvement round
-    initial, final, info = uninterrupted
-    assert len(info['optimiser']['history']) >= 3, 'needs a waypoint with two rounds'
+        tmp_path, paper_workspace, paper_config, name, stage):
+    # stage 1: the initial policy; stage k > 1: the (k - 1)-th round after it (with the
+    # eikonal warm start, the fit counts as a stage of its own)
+    config = replace(paper_config, **SETTINGS[name])
+    initial, final, info = _whole(paper_workspace, paper_config, name)
+    before = ('initial', 'circulation')
+    rounds = [h for h in info['optimiser']['history'] if h['label'] not in before]
+    assert len(rounds) >= 3, 'needs a waypoint with three rounds'
+    if name == 'circulation, eikonal':
+        assert 'circulation' in info['optimiser']
     path = tmp_path / 'in_progress' / f'waypoint_{WID}.npz'
     with pytest.raises(Stop):
-        train_waypoint(paper_workspace, WID, paper_config, seed=0, log=lambda m: None,
+        train_waypoint(paper_workspace, WID, config, seed=0, log=lambda m: None,
                        progress=_stop_after(stage), state=path)
     stored, why = waypoint_state.load_state(
-        path, waypoint_state.state_key(paper_workspace, paper_config, 0, WID))
+        path, waypoint_state.state_key(paper_workspace, config, 0, WID))
     assert why == ''
+    done = stage - 1 - (config.warm_start == 'eikonal')
     assert (stored.optimiser is None) == (stage == 1)
-    if stage == 2:
-        assert stored.optimiser['round'] == 1
+    if stage > 1:
+        assert stored.optimiser['round'] == done
     lines = []
     again_initial, again_final, again_info = train_waypoint(
-        paper_workspace, WID, paper_config, seed=0, log=lines.append, state=path)
+        paper_workspace, WID, config, seed=0, log=lines.append, state=path)
     assert any('resumed from' in line for line in lines)
     _same_policy(again_initial, initial)
     _same_policy(again_final, final)
-    assert again_info['resumed_after_round'] == (None if stage == 1 else 1)
+    assert again_info['resumed_after_round'] == (None if stage == 1 else done)
     assert [h['mean_cost'] for h in again_info['optimiser']['history']] \
         == [h['mean_cost'] for h in info['optimiser']['history']]
     assert again_info['safety'] == info['safety']
-    assert not path.exists()
+    # left for the caller, who removes it once the result is stored
+    assert path.exists()
 
 
 def test_a_state_of_other_settings_or_an_unreadable_one_is_not_used(
@@ -79,12 +107,14 @@ def test_a_state_of_other_settings_or_an_unreadable_one_is_not_used(
     assert any('not used: from other settings' in line for line in lines)
     assert 'resumed_after_round' not in info
     _same_policy(final, uninterrupted[1])
-    path.write_bytes(b'not an npz file')
-    lines = []
-    _, final, _ = train_waypoint(paper_workspace, WID, replace(paper_config, method='initial'),
-                                 seed=0, log=lines.append, state=path)
-    assert any('not used: unreadable' in line for line in lines)
-    _same_policy(final, uninterrupted[0])
+    for junk in (b'not an npz file', b''):
+        path.write_bytes(junk)
+        lines = []
+        _, final, _ = train_waypoint(paper_workspace, WID,
+                                     replace(paper_config, method='initial'), seed=0,
+                                     log=lines.append, state=path)
+        assert any('not used: unreadable' in line for line in lines)
+        _same_policy(final, uninterrupted[0])
 
 
 def test_train_workspace_resumes_a_waypoint_its_last_run_was_stopped_in(

@@ -482,7 +482,8 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
         ``on_round(state)`` after the stages before the first round (``round`` 0) and
         after each round: a dict with ``round``, ``W_current`` and ``W_best`` (free
         weights, shape (K_c + 1, K + H)), ``best_cost``, ``costs``, ``history``,
-        ``timings``, ``search``, ``elapsed_s`` and ``constraints``
+        ``timings``, ``search``, ``rng`` (the generator's state), ``elapsed_s`` and
+        ``constraints``
         (:class:`.safety.SafetyConstraints`, not a copy), everything later rounds use.
 
     Returns
@@ -504,6 +505,8 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
         # the rollouts of the current policy give the next round's targets: rolled out
         # again (deterministic, a few per cent of a round) rather than stored
         ctx.constraints = resume['constraints']
+        # the draws of the rounds before (PGD's mini-batches) are behind it
+        ctx.rng.bit_generator.state = resume['rng']
         ctx.timings.update(resume['timings'])
         t0 -= resume['elapsed_s']
         history, costs, search = list(resume['history']), list(resume['costs']), \
@@ -520,6 +523,7 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
             on_round({'round': it, 'W_current': current.W_free, 'W_best': best.W_free,
                       'best_cost': best_cost, 'costs': costs, 'history': history,
                       'timings': dict(ctx.timings), 'search': search,
+                      'rng': ctx.rng.bit_generator.state,
                       'elapsed_s': time.perf_counter() - t0,
                       'constraints': ctx.constraints})
 

@@ -91,7 +91,9 @@ def train_waypoint(workspace, wid, config, seed=0, log=_print, progress=None, st
         A file for the waypoint's state after each finished stage
         (:mod:`.waypoint_state`): if it holds the state of a run with the same
         workspace, settings, seed and waypoint, training continues from there, with
-        the same result as if it had never stopped. Removed when the waypoint is done.
+        the same result as if it had never stopped. Left in place when the waypoint is
+        done: the caller removes it once the result is stored (a stop in between must
+        not lose the waypoint).
 
     Returns
     -------
@@ -256,9 +258,6 @@ def _train_waypoint(workspace, wid, config, seed, log, progress, state_file=None
         + memory_text(info['peak_memory_gb']))
     if progress:
         progress(total, total, 'done')
-    if keep and os.path.exists(state_file):
-        # a state of other settings is left alone unless this run replaced it
-        os.unlink(state_file)
     return initial, final, info
 
 
@@ -561,6 +560,7 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
         trained_now[wid] = (entry, init_pol, final_pol)
         write_json(os.path.join(out_dir, CHECKPOINT),
                    {'settings_hash': settings_hash, 'waypoints': list(finished.values())})
+        waypoint_state.clear_states(out_dir, [wid])
 
     t0 = time.perf_counter()
     outcomes, where = {}, 'nothing to train'
@@ -648,11 +648,8 @@ def _commit(out_dir, manifest):
     """Write the manifest (the commit; the policy files it names are written already),
     then drop stale files."""
     write_manifest(out_dir, manifest)
-    try:
-        # empty unless a waypoint's worker died (its state is kept for the next run)
-        os.rmdir(os.path.join(out_dir, waypoint_state.STATE_DIR))
-    except OSError:
-        pass
+    waypoint_state.clear_states(out_dir, [e['id'] for e in manifest['waypoints']
+                                          if e.get('status') != FAILED], temporary=True)
     keep = {e.get(k) for e in manifest['waypoints'] for k in ('file', 'initial_file')}
     for name in os.listdir(out_dir):
         if name.startswith('waypoint_') and name.endswith('.npz') and name not in keep:

@@ -8,13 +8,15 @@ it. While a waypoint trains, its worker now keeps the state after the last finis
 stage (the initial policy, then each improvement round) in
 ``in_progress/waypoint_<id>.npz`` of the policy directory, written atomically; a later
 run with the same workspace, settings and seed continues from there and ends with the
-same policy, to the bit, as a run that was never stopped. The file is removed when the
-waypoint is finished.
+same policy, to the bit, as a run that was never stopped. The file is removed once the
+finished waypoint's files and the checkpoint are written (:func:`.pipeline.train_workspace`),
+not before: a stop in between must not lose the waypoint.
 
 Everything later stages depend on is in the file: the initial policy, the panel
 refinements, the safety constraints (constraint points and cuts, margins, their ceilings,
 each goal's DAQP multipliers, the last solution per goal that orders a round's goals),
-and per round the current and best weights with the cost history. The normal
+and per round the current and best weights, the cost history and the random generator's
+state (PGD draws its mini-batches from it). The normal
 derivatives of the constraint points are computed again from the points (the compiled
 kernel gives every row the same numbers whichever rows it is called with): they are
 hundreds of megabytes on those maps.
@@ -24,7 +26,6 @@ import hashlib
 import io
 import json
 import os
-import zipfile
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,7 +85,8 @@ class WaypointState:
     optimiser : dict or None
         After the last finished round (see :func:`.optimise.optimise_policy`'s
         ``resume``): ``round``, ``W_current``, ``W_best`` (shape (K_c + 1, K + H)),
-        ``best_cost``, ``costs``, ``history``, ``timings``, ``search``, ``elapsed_s``.
+        ``best_cost``, ``costs``, ``history``, ``timings``, ``search``, ``rng``,
+        ``elapsed_s``.
         None: no round finished yet.
     elapsed_s : float
         Seconds the waypoint had trained for when the state was saved.
@@ -194,7 +196,40 @@ def load_state(path, key):
             optimiser = dict(optimiser, W_current=arrays['o_W_current'],
                              W_best=arrays['o_W_best'])
         constraints = _constraints_from(arrays, meta['constraints'], initial.basis)
-    except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as exc:
+    except Exception as exc:  # noqa: BLE001 - whatever is wrong with it, train afresh
         return None, f'unreadable ({type(exc).__name__}: {exc})'
     return WaypointState(key, refine, meta['refinements'], meta['init_info'], initial,
                          constraints, optimiser, meta['elapsed_s']), ''
+
+
+def clear_states(out_dir, finished, temporary=False):
+    """Remove the states of finished waypoints, then the state directory if it is empty.
+
+    A waypoint whose worker died keeps its state for the next run.
+
+    Parameters
+    ----------
+    out_dir : str or os.PathLike
+        The policy directory.
+    finished : iterable of int
+        Waypoint ids whose files are written.
+    temporary : bool
+        Also the temporary files of writes a kill interrupted: only when no worker is
+        writing (another's write in progress would lose its file).
+    """
+    directory = os.path.join(os.fspath(out_dir), STATE_DIR)
+    names = {f'waypoint_{wid}.npz' for wid in finished}
+    try:
+        present = os.listdir(directory)
+    except OSError:
+        return
+    for name in present:
+        if name in names or (temporary and name.startswith('.tmp-')):
+            try:
+                os.unlink(os.path.join(directory, name))
+            except OSError:
+                pass
+    try:
+        os.rmdir(directory)
+    except OSError:
+        pass
