@@ -249,3 +249,27 @@ def test_the_step_floor_is_a_quarter_margin_or_half_a_lower_initial_worst():
     assert step_floor(0.09, 0.1) == pytest.approx(0.025)
     assert step_floor(0.025, 0.1) == pytest.approx(0.025)
     assert step_floor(0.0033, 0.1) == pytest.approx(0.00165)
+
+
+def test_a_slow_fit_says_what_its_goals_do_and_a_quick_one_stays_quiet(
+        optimised, monkeypatch, paper_workspace, paper_basis, paper_initial):
+    from ahpf_nav_ros.core import optimise
+
+    initial, policy, _, config = optimised
+    panels, _ = paper_basis
+    info = paper_initial[4][1]
+    lines = []
+    optimise_policy(paper_workspace, initial, panels, paper_workspace.waypoint(4), config,
+                    seed=3, log=lines.append, constraints=info['constraints'])
+    # seconds here: only the round lines
+    assert all(line.startswith('iteration') for line in lines), lines
+    monkeypatch.setattr(optimise, 'SLOW_FIT_S', 0.0)
+    lines = []
+    again, _ = optimise_policy(paper_workspace, initial, panels, paper_workspace.waypoint(4),
+                               config, seed=3, log=lines.append,
+                               constraints=info['constraints'])
+    fit_lines = [line for line in lines if line.startswith('round 1 fit:')]
+    # every cutting round of the fit says how many goals and points it solved
+    assert any('9 goals x' in line for line in fit_lines), lines
+    # logging changes nothing
+    np.testing.assert_array_equal(again.W, policy.W)

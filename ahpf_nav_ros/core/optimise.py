@@ -44,6 +44,11 @@ from ahpf_nav_ros.core.safety import (BoundarySample, SafetyConstraints, basis_g
                                       constraint_points, dense_check_goals, dense_sample,
                                       solve_with_cuts)
 
+#: A fit says what its goals and cutting rounds do once it has run this long, s: on
+#: small maps a fit takes seconds and says nothing, on 2,000-panel maps one round's fits
+#: took 20-50 minutes of silence (gen-05, 4,043 basis functions).
+SLOW_FIT_S = 30.0
+
 
 def boundary_starts(workspace, count, inset=0.05):
     """Start points spread evenly along the free-space boundary, ``inset`` inside it.
@@ -271,6 +276,8 @@ class _Context:
         self.s_dense = self.features(self.dense_goals)
         self.step_floor = step_floor(float(self.dense(initial.W_free).min()),
                                      config.safety_margin)
+        #: where a slow fit's lines go (see :meth:`fit`), or None
+        self.log = None
         #: seconds spent per part of policy iteration (what grows with the map)
         self.timings = {'rollouts_s': 0.0, 'targets_s': 0.0, 'fits_s': 0.0,
                         'safe_steps_s': 0.0, 'circulation_qps_s': 0.0}
@@ -386,17 +393,30 @@ class _Context:
                                              'escalation': escalation}))
         return fit
 
-    def fit(self, targets, weights_valid, warm):
+    def fit(self, targets, weights_valid, warm, label='fit'):
         """Constrained least squares of the field to per-goal grid targets.
 
-        The cuts this fit adds stay in :attr:`constraints` for the later fits.
+        The cuts this fit adds stay in :attr:`constraints` for the later fits. Once the
+        fit has run for :data:`SLOW_FIT_S`, its lines (slow goals, cutting rounds) go to
+        :attr:`log`, each after ``label``.
         """
         with self.timed('fits_s'):
             W, _ = solve_with_cuts(self.initial, self.waypoint, self.cfg, self.constraints,
                                    self.dense_sample,
                                    fit=self.fit_terms(targets, weights_valid),
-                                   warm_start=warm, max_rounds=1)
+                                   warm_start=warm, max_rounds=1,
+                                   log=self._slow_log(label))
         return W
+
+    def _slow_log(self, label):
+        if self.log is None:
+            return None
+        t0 = time.perf_counter()
+
+        def log(message):
+            if time.perf_counter() - t0 >= SLOW_FIT_S:
+                self.log(f'{label}: {message.lstrip()}')
+        return log
 
     def targets_from_rollouts(self, res, goals_per_traj):
         """Per training goal: capped target velocities on the grid and validity."""
@@ -497,6 +517,7 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
     t0 = time.perf_counter()
     ctx = _Context(workspace, initial, panels, waypoint, config, seed, dense=dense,
                    constraints=constraints)
+    ctx.log = log
     if resume is None:
         history, costs, search, best, best_cost, current, res, goals_per = \
             _first_stages(ctx, initial, config, t0, log, progress)
@@ -537,7 +558,7 @@ def optimise_policy(workspace, initial, panels, waypoint, config, seed=0, log=pr
                 with ctx.timed('fits_s'):
                     W_new = _pgd_steps(ctx, current.W_free, targets, valid)
             else:
-                W_new = ctx.fit(targets, valid, current.W_free)
+                W_new = ctx.fit(targets, valid, current.W_free, label=f'round {it} fit')
         except InfeasibleError:
             # the rows grew with the fits' cuts until no field meets them all: the
             # policies found so far are safe, so stop improving and keep the best
@@ -594,7 +615,7 @@ def _first_stages(ctx, initial, config, t0, log, progress):
     if config.warm_start == 'eikonal':
         with ctx.timed('targets_s'):
             targets, valid = ctx.targets_from_optimum()
-        W_fit = ctx.fit(targets, valid, current.W_free)
+        W_fit = ctx.fit(targets, valid, current.W_free, label='eikonal fit')
         W, step = ctx.safe_step(current.W_free, W_fit, 1.0)
         candidate = initial.with_weights(W)
         cost, res_c, goals_c = ctx.evaluate(candidate)
