@@ -2,7 +2,7 @@
 
 On 2,000-panel maps one waypoint trains for an hour or more on a core
 (docs/performance.md): on gen-05 the safe initial policy alone took 4-55 minutes per
-waypoint and each improvement round 10-30. The policy directory's checkpoint keeps
+waypoint and each improvement round 22-67 (2026-12-22). The policy directory's checkpoint keeps
 finished waypoints only, so a run stopped in the middle of such a waypoint lost all of
 it. While a waypoint trains, its worker now keeps the state after the last finished
 stage (the initial policy, then each improvement round) in
