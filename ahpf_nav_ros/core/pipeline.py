@@ -36,17 +36,13 @@ from ahpf_nav_ros.core.config import TrainingConfig
 from ahpf_nav_ros.core.executors import emit, make_runner
 from ahpf_nav_ros.core.policy import FatasPolicy, goal_features_for
 from ahpf_nav_ros.core.policy_set import (FAILED, SCHEMA_VERSION, PolicySet,
-                                          atomic_write, load_policy_file, policy_bytes,
-                                          read_manifest, sha256_file, waypoint_file,
+                                          atomic_write, json_digest, load_policy_file,
+                                          policy_bytes, read_manifest, sha256_file,
+                                          waypoint_file,
                                           write_json, write_manifest)
 from ahpf_nav_ros.core.safety import (UnsafeWaypointError, dense_check, dense_sample,
                                       initial_policy)
 from ahpf_nav_ros.core.workspace import Workspace
-
-
-def _hash_json(value):
-    text = json.dumps(value, sort_keys=True, separators=(',', ':'))
-    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def peak_memory_gb():
@@ -526,7 +522,7 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
     ws_dict = workspace.to_dict()
     settings = {'workspace_hash': workspace.content_hash(), 'training': config.to_dict(),
                 'seed': seed}
-    settings_hash = _hash_json(settings)
+    settings_hash = json_digest(settings)
     try:
         old = read_manifest(out_dir)
     except Exception:  # noqa: BLE001 - any unreadable old manifest just means retrain

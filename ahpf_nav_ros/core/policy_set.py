@@ -72,6 +72,12 @@ def sha256_file(path):
         return hashlib.sha256(stream.read()).hexdigest()
 
 
+def json_digest(value):
+    """sha256 (hex) of the canonical JSON of ``value`` (sorted keys, no spaces)."""
+    text = json.dumps(value, sort_keys=True, separators=(',', ':'))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def write_json(path, value):
     """Write ``value`` as JSON to ``path`` atomically (strict JSON: no NaN)."""
     text = json.dumps(value, indent=1, sort_keys=True, allow_nan=False)

@@ -22,7 +22,6 @@ kernel gives every row the same numbers whichever rows it is called with): they 
 hundreds of megabytes on those maps.
 """
 
-import hashlib
 import io
 import json
 import os
@@ -31,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ahpf_nav_ros.core.policy import FatasPolicy
-from ahpf_nav_ros.core.policy_set import atomic_write
+from ahpf_nav_ros.core.policy_set import atomic_write, json_digest
 from ahpf_nav_ros.core.safety import BoundarySample, SafetyConstraints
 
 #: Bumped when the file's content changes meaning; files of other versions are ignored.
@@ -59,10 +58,9 @@ def state_key(workspace, config, seed, wid):
     seed : int
     wid : int
     """
-    text = json.dumps({'version': STATE_VERSION, 'workspace': workspace.content_hash(),
-                       'training': config.to_dict(), 'seed': int(seed), 'waypoint': int(wid)},
-                      sort_keys=True, separators=(',', ':'))
-    return hashlib.sha256(text.encode()).hexdigest()
+    return json_digest({'version': STATE_VERSION, 'workspace': workspace.content_hash(),
+                        'training': config.to_dict(), 'seed': int(seed),
+                        'waypoint': int(wid)})
 
 
 @dataclass
