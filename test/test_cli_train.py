@@ -10,6 +10,7 @@ import contextlib
 import io
 import json
 import math
+import os
 import re
 
 import pytest
@@ -17,6 +18,7 @@ import yaml
 
 from ahpf_nav_ros.cli import train
 from ahpf_nav_ros.cli.progress import Progress
+from ahpf_nav_ros.core import run_lock
 from ahpf_nav_ros.core.policy_set import MANIFEST, PolicySet
 
 
@@ -157,3 +159,17 @@ def test_check_with_waypoints_checks_those_only(hard_yaml, tmp_path, capsys, mon
     assert 'checking' in out and '1 of 4 waypoints' in out
     assert '1 of 1 waypoints feasible' in out
     assert 'waypoint 1: feasible' in out and 'waypoint 2' not in out
+
+
+def test_a_busy_out_directory_exits_2_and_is_left_alone(hard_yaml, tmp_path, capsys):
+    out = tmp_path / 'busy'
+    out.mkdir()
+    with run_lock.hold(str(out)):
+        code = train.main([str(hard_yaml), '--out', str(out), '--no-progress'])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.strip().splitlines() == [
+        f'train_policies: {out}: another training run is writing this directory; wait for '
+        "it to end or train into another directory (two runs would drop each other's "
+        'finished waypoints)']
+    assert os.listdir(out) == []

@@ -52,7 +52,11 @@ def build_parser():
 
 
 def main(argv=None):
-    """Entry point; returns the process exit code (0 ok, 1 a waypoint failed, 2 usage)."""
+    """Entry point; returns the process exit code.
+
+    0 ok, 1 a waypoint failed, 2 a usage error or an ``--out`` directory that another run
+    is writing.
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.jobs < 1:
@@ -108,6 +112,7 @@ def _check(workspace, config, args):
 def _train(workspace, config, args):
     from ahpf_nav_ros.cli.progress import Progress
     from ahpf_nav_ros.core.pipeline import WORKER_DIED, train_workspace
+    from ahpf_nav_ros.core.run_lock import DirectoryBusyError
 
     print(f'training {workspace.name}: {len(workspace.waypoints)} waypoints, method '
           f'{config.method}, seed {args.seed}, '
@@ -121,6 +126,10 @@ def _train(workspace, config, args):
                                      log=progress.log, scheduler=args.scheduler,
                                      progress=None if args.no_progress else progress.update,
                                      dask_local=args.dask)
+    except DirectoryBusyError as exc:
+        progress.close()
+        print(f'train_policies: {exc}', file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         progress.close()
         print('train_policies: interrupted; the manifest was left as it was, and the '

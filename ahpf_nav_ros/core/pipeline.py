@@ -30,7 +30,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ahpf_nav_ros.core import costs as cost_tables
-from ahpf_nav_ros.core import waypoint_state
+from ahpf_nav_ros.core import run_lock, waypoint_state
 from ahpf_nav_ros.core.basis import build_basis
 from ahpf_nav_ros.core.config import TrainingConfig
 from ahpf_nav_ros.core.executors import emit, make_runner
@@ -515,10 +515,19 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
     ------
     ValueError
         If ``only`` names a waypoint the workspace does not have.
+    DirectoryBusyError
+        At once, if another run is training into ``out_dir`` (:mod:`.run_lock`).
     """
-    config = config or workspace.training_config
     out_dir = os.fspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
+    with run_lock.hold(out_dir):
+        return _train_into(workspace, out_dir, config or workspace.training_config, seed,
+                           jobs, waypoints, log, scheduler, progress, dask_local, only)
+
+
+def _train_into(workspace, out_dir, config, seed, jobs, waypoints, log, scheduler, progress,
+                dask_local, only):
+    """:func:`train_workspace` once it holds the directory's lock."""
     ws_dict = workspace.to_dict()
     settings = {'workspace_hash': workspace.content_hash(), 'training': config.to_dict(),
                 'seed': seed}
