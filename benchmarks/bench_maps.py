@@ -34,6 +34,10 @@ as in a whole run). The JSON row gives cost / V* per goal waypoint (``mean``, ``
 add up to the whole map's row:
 
     .venv/bin/python benchmarks/bench_maps.py --maps gen-04 --waypoints 1,2 --jobs 2
+
+``--combine A.json B.json ...`` puts the parts in those files together into each map's
+row, as a whole run would give it (the cost / V* mean weighted by each column's count),
+and trains nothing.
 """
 
 import argparse
@@ -290,6 +294,12 @@ def train_and_judge(entry, args, row, config):
     peaks = [e['stats']['peak_memory_gb'] for e in entries
              if e.get('stats', {}).get('peak_memory_gb')]
     row['peak_memory_gb'] = max(peaks) if peaks else math.nan
+    # what --combine needs to put parts together without counting a waypoint twice
+    row['per_waypoint'] = {str(e['id']): {
+        'time_s': e.get('stats', {}).get('time_s'),
+        'worst_margin': e['safety']['worst_margin'] if e.get('safety') else None,
+        'peak_memory_gb': e.get('stats', {}).get('peak_memory_gb'),
+        'failed': e['id'] in policy_set.failed} for e in entries}
 
     if part:
         # the columns of the waypoints trained, from every other waypoint's centre
@@ -381,6 +391,140 @@ def bench_map(name, args, cache):
     return row
 
 
+#: Row keys that describe the map, not a part's training: the parts of one map must agree.
+MAP_KEYS = ('kind', 'source', 'size', 'robot_radius', 'boundary_m', 'holes', 'panels',
+            'basis_columns', 'waypoints', 'shortest_panel_m', 'narrowest_gap_m',
+            'thinnest_wall_m', 'source_clearance_m', 'sources_near_free_space')
+
+
+def _part_figures(row):
+    """Per waypoint id (string) of a part's row: what the map's row is made of."""
+    mine = row.get('per_waypoint')
+    if mine is None:
+        if len(row['part']) != 1:
+            raise ValueError(f'{row["map"]}: the part of waypoints {row["part"]} was judged '
+                             'before rows recorded per_waypoint; judge it again with --keep '
+                             '(a kept part is not trained again)')
+        mine = {str(row['part'][0]): {'time_s': row.get('s_per_waypoint'),
+                                      'worst_margin': row.get('worst_margin'),
+                                      'peak_memory_gb': row.get('peak_memory_gb'),
+                                      'failed': not row.get('feasible')}}
+    traj = row['trajectories']
+    return {str(w): (mine[str(w)], row['cost_ratio_by_goal'].get(str(w)),
+                     traj['trials_by_waypoint'].get(str(w), 0),
+                     traj['left_by_waypoint'].get(str(w), 0),
+                     traj['timed_out_by_waypoint'].get(str(w), 0)) for w in row['part']}
+
+
+def combine_parts(rows):
+    """One map's row from the rows of its parts (``--waypoints`` runs of any sittings).
+
+    The parts must come from the same map, ``--seed`` and ``--trials``. A part whose
+    waypoints another part also holds with the same figures (judged twice) is used once;
+    parts that share a waypoint otherwise are an error, as is a part that was not judged.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows with ``part``, as ``--json`` writes them, all of one map.
+
+    Returns
+    -------
+    dict
+        A row as a whole run's: cost / V* over all columns judged (``mean`` weighted by
+        each column's ``n``), the trajectories summed, the worst margin, the training
+        time per waypoint and the peak memory over the waypoints, and ``part`` only if
+        some waypoints are still missing. ``combined_from``: the parts used.
+
+    Raises
+    ------
+    ValueError
+        Naming the map and what does not fit.
+    """
+    name = rows[0]['map']
+    for row in rows:
+        if row['map'] != name:
+            raise ValueError(f'parts of two maps: {name} and {row["map"]}')
+        if not row.get('part'):
+            raise ValueError(f'{name}: a row without "part" (a whole run) is no part')
+        if 'cost_ratio_by_goal' not in row or 'trajectories' not in row:
+            raise ValueError(f'{name}: the part of waypoints {row["part"]} was not judged: '
+                             f'{row.get("error", "no cost ratios")}')
+        for key in MAP_KEYS:
+            if row.get(key) != rows[0].get(key):
+                raise ValueError(f'{name}: the parts differ in {key} ({rows[0].get(key)} '
+                                 f'and {row.get(key)}): not the same map')
+        if row['trajectories']['trials'] != rows[0]['trajectories']['trials']:
+            raise ValueError(f'{name}: the parts were judged with different --trials')
+    figures, used = {}, []
+    # the largest parts first, so that a part judged again inside a larger one is skipped
+    for row in sorted(rows, key=lambda r: -len(r['part'])):
+        mine = _part_figures(row)
+        shared = sorted(set(mine) & set(figures), key=int)
+        if shared:
+            if any(mine[w] != figures[w] for w in shared):
+                raise ValueError(f'{name}: waypoints {", ".join(shared)} are in two parts '
+                                 'with different figures (other settings or seed?)')
+            if len(shared) < len(mine):
+                raise ValueError(f'{name}: the parts of waypoints {row["part"]} and of '
+                                 'others overlap in part only; combine parts that do not '
+                                 'overlap')
+            continue
+        figures.update(mine)
+        used.append(row)
+    first = rows[0]
+    out = {'map': name, **{k: first[k] for k in MAP_KEYS if k in first}}
+    ids = sorted(figures, key=int)
+    if len(ids) < first.get('waypoints', len(ids)):
+        out['part'] = [int(w) for w in ids]
+    out['combined_from'] = len(used)
+    per = [figures[w][0] for w in ids]
+    out['feasible'] = all(r.get('feasible') for r in used)
+    margins = [p['worst_margin'] for p in per if p['worst_margin'] is not None]
+    out['worst_margin'] = min(margins) if margins else math.nan
+    times = [p['time_s'] for p in per if p['time_s'] is not None]
+    out['s_per_waypoint'] = float(np.mean(times)) if times else math.nan
+    out['s_per_waypoint_max'] = float(np.max(times)) if times else math.nan
+    peaks = [p['peak_memory_gb'] for p in per if p['peak_memory_gb']]
+    out['peak_memory_gb'] = max(peaks) if peaks else math.nan
+    by_goal = {w: figures[w][1] for w in ids if figures[w][1]}
+    n = sum(c['n'] for c in by_goal.values())
+    out['cost_ratio_by_goal'] = by_goal
+    out['cost_ratio_mean'] = sum(c['mean'] * c['n'] for c in by_goal.values()) / n \
+        if n else math.nan
+    out['cost_ratio_worst'] = max((c['worst'] for c in by_goal.values()), default=math.nan)
+    worst_row = max(used, key=lambda r: r.get('cost_ratio_worst', -math.inf))
+    out['worst_transition'] = worst_row.get('worst_transition')
+    out['failed_transitions'] = sum(r.get('failed_transitions', 0) for r in used)
+    traj = {'trials': first['trajectories']['trials'],
+            'trials_by_waypoint': {w: figures[w][2] for w in ids},
+            'left_by_waypoint': {w: figures[w][3] for w in ids},
+            'timed_out_by_waypoint': {w: figures[w][4] for w in ids},
+            'examples': [e for r in used for e in r['trajectories']['examples']][:5],
+            'timed_out_examples': [e for r in used
+                                   for e in r['trajectories']['timed_out_examples']][:5]}
+    traj['judged'] = sum(traj['trials_by_waypoint'].values())
+    traj['left'] = sum(traj['left_by_waypoint'].values())
+    traj['timed_out'] = sum(traj['timed_out_by_waypoint'].values())
+    out['trajectories'] = traj
+    errors = [r['error'] for r in used if r.get('error')]
+    if errors:
+        out['error'] = '; '.join(errors)
+    return out
+
+
+def combine_files(paths):
+    """Per map, in the order first met, :func:`combine_parts` of the rows in ``paths``."""
+    import json
+
+    groups = {}
+    for path in paths:
+        with open(path, encoding='utf-8') as stream:
+            for row in json.load(stream)['rows']:
+                groups.setdefault(row['map'], []).append(row)
+    return [combine_parts(group) for group in groups.values()]
+
+
 def _cell(row, key, fmt):
     value = row.get(key)
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
@@ -464,7 +608,22 @@ def main(argv=None):
     parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
                         help='a training setting for every map (repeatable), e.g. '
                         '--set circulation=true')
+    parser.add_argument('--combine', nargs='+', metavar='JSON',
+                        help='put the parts (--waypoints rows) in these --json files '
+                        'together, one row per map, and train nothing')
     args = parser.parse_args(argv)
+    if args.combine:
+        try:
+            rows = combine_files(args.combine)
+        except (OSError, ValueError, KeyError) as exc:
+            print(f'bench_maps.py --combine: {exc}', file=sys.stderr)
+            return 2
+        print(' '.join(f'{t:<{w}}' if t == 'map' else f'{t:>{w}}' for t, w, _ in COLUMNS))
+        for row in rows:
+            print(format_row(row) + f'  ({row["combined_from"]} parts)')
+        if args.json:
+            write_json({'args': vars(args), 'rows': rows}, args.json)
+        return 0
     if args.maps == 'ci':
         names = list(map_suite.CI)
     elif args.maps:

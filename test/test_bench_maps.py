@@ -100,7 +100,8 @@ def test_a_part_of_a_map_judges_the_same_columns_and_pairs_as_the_whole(tmp_path
     common = ['--maps', 'paper', '--method', 'initial', '--trials', '60',
               '--vstar-resolution', '0.1', '--vstar-shifts', '1', '--keep', str(keep)]
     rows = {}
-    for name, extra in (('part', ['--waypoints', '4,2']), ('whole', [])):
+    for name, extra in (('part', ['--waypoints', '4,2']), ('whole', []),
+                        ('part13', ['--waypoints', '1,3']), ('part2', ['--waypoints', '2'])):
         out = tmp_path / f'{name}.json'
         assert BENCH['main'](common + extra + ['--json', str(out)]) == 0
         rows[name] = json.loads(out.read_text())['rows'][0]
@@ -109,7 +110,7 @@ def test_a_part_of_a_map_judges_the_same_columns_and_pairs_as_the_whole(tmp_path
     assert part['part'] == [2, 4] and 'part' not in whole
     assert 'only waypoints 2,4' in captured.out
     # a part writes no manifest; the whole run reused the part's two waypoints from the
-    # checkpoint and trained the other two
+    # checkpoint and trained the other two (the later parts find the manifest's)
     assert captured.err.count('finished by an interrupted run, reused') == 2
     assert part['feasible'] is True and whole['feasible'] is True
     assert sorted(part['cost_ratio_by_goal']) == ['2', '4']
@@ -133,6 +134,53 @@ def test_a_part_of_a_map_judges_the_same_columns_and_pairs_as_the_whole(tmp_path
     assert pt['trials'] == wt['trials'] == 60
     assert 0 < pt['judged'] == sum(pt['trials_by_waypoint'].values()) < 60
     assert wt['judged'] == 60
+
+    # --combine puts the parts together into the whole run's figures; the part of
+    # waypoint 2 alone, judged again inside the first part, is used once
+    files = [str(tmp_path / f'{n}.json') for n in ('part13', 'part2', 'part')]
+    combined_json = tmp_path / 'combined.json'
+    assert BENCH['main'](['--combine', *files, '--json', str(combined_json)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 2 and out[1].startswith('paper') and out[1].endswith('(2 parts)')
+    [combined] = json.loads(combined_json.read_text())['rows']
+    assert 'part' not in combined and combined['combined_from'] == 2
+    assert combined['cost_ratio_by_goal'] == whole['cost_ratio_by_goal']
+    assert combined['cost_ratio_mean'] == pytest.approx(whole['cost_ratio_mean'], rel=1e-12)
+    assert combined['cost_ratio_worst'] == whole['cost_ratio_worst']
+    assert combined['worst_transition'] == whole['worst_transition']
+    assert combined['worst_margin'] == whole['worst_margin']
+    assert combined['s_per_waypoint'] == pytest.approx(whole['s_per_waypoint'], rel=1e-12)
+    ct = combined['trajectories']
+    for key in ('trials', 'judged', 'left', 'timed_out', 'trials_by_waypoint',
+                'left_by_waypoint', 'timed_out_by_waypoint'):
+        assert ct[key] == wt[key], key
+    assert combined['feasible'] is True
+
+
+def test_combine_refuses_parts_that_do_not_fit(tmp_path, capsys):
+    row = {'map': 'paper', 'part': [1, 2], 'panels': 100, 'feasible': True,
+           'per_waypoint': {w: {'time_s': 1.0, 'worst_margin': 0.1, 'peak_memory_gb': 1.0,
+                                'failed': False} for w in ('1', '2')},
+           'cost_ratio_by_goal': {w: {'mean': 1.1, 'worst': 1.2, 'n': 3} for w in ('1', '2')},
+           'trajectories': {'trials': 10, 'trials_by_waypoint': {'1': 2, '2': 3},
+                            'left_by_waypoint': {'1': 0, '2': 0},
+                            'timed_out_by_waypoint': {'1': 0, '2': 0}, 'examples': [],
+                            'timed_out_examples': []}}
+    overlap = json.loads(json.dumps(row))
+    overlap['part'] = [2, 3]
+    overlap['per_waypoint']['3'] = overlap['per_waypoint'].pop('1')
+    overlap['cost_ratio_by_goal']['3'] = overlap['cost_ratio_by_goal'].pop('1')
+    other_map = dict(row, panels=101)
+    unjudged = {'map': 'paper', 'part': [3], 'panels': 100, 'feasible': False,
+                'error': 'RuntimeError: boom'}
+    cases = [([row, overlap], 'overlap in part only'), ([row, other_map], 'differ in panels'),
+             ([row, unjudged], 'was not judged: RuntimeError: boom')]
+    for k, (rows, reason) in enumerate(cases):
+        path = tmp_path / f'{k}.json'
+        path.write_text(json.dumps({'rows': rows}))
+        assert BENCH['main'](['--combine', str(path)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith('bench_maps.py --combine: paper: ') and reason in err, err
 
 
 def test_a_part_naming_an_unknown_waypoint_is_a_row_with_the_reason(capsys):
