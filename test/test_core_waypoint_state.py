@@ -110,11 +110,16 @@ def test_a_state_of_other_settings_or_an_unreadable_one_is_not_used(
     for junk in (b'not an npz file', b''):
         path.write_bytes(junk)
         lines = []
-        _, final, _ = train_waypoint(paper_workspace, WID,
-                                     replace(paper_config, method='initial'), seed=0,
+        _, final, _ = train_waypoint(paper_workspace, WID, paper_config, seed=0,
                                      log=lines.append, state=path)
         assert any('not used: unreadable' in line for line in lines)
-        _same_policy(final, uninterrupted[0])
+        _same_policy(final, uninterrupted[1])
+    # the initial policy alone has no later stage to resume: the file is not read
+    lines = []
+    _, final, _ = train_waypoint(paper_workspace, WID, replace(paper_config, method='initial'),
+                                 seed=0, log=lines.append, state=path)
+    assert not any(str(path) in line for line in lines)
+    _same_policy(final, uninterrupted[0])
 
 
 def test_train_workspace_resumes_a_waypoint_its_last_run_was_stopped_in(

@@ -445,6 +445,21 @@ def concat_panels(first, second):
                     for f in ('starts', 'tangents', 'normals', 'lengths')))
 
 
+def build_panels(workspace, config, refine=()):
+    """The boundary panels :func:`build_basis` places its sources behind, and their offsets.
+
+    For a caller that has the basis already (a resumed waypoint keeps its initial policy,
+    basis included) and needs only the panels.
+
+    Returns
+    -------
+    panels : Panels
+    offsets : ndarray, shape (P,)
+        Source offsets behind the panels, m.
+    """
+    return adaptive_panels(workspace.free_space, workspace.rings(), config, refine)
+
+
 def build_basis(workspace, config, refine=()):
     """Boundary panels and the harmonic basis of a workspace.
 
@@ -467,7 +482,7 @@ def build_basis(workspace, config, refine=()):
         Boundary panels of the inflated free space.
     basis : HarmonicBasis
     """
-    panels, offsets = adaptive_panels(workspace.free_space, workspace.rings(), config, refine)
+    panels, offsets = build_panels(workspace, config, refine)
     basis = HarmonicBasis.from_panels(panels, offsets, config.panel_end_trim * offsets,
                                       kind=config.basis_kind)
     first = basis.sources

@@ -31,7 +31,7 @@ from threadpoolctl import threadpool_limits
 
 from ahpf_nav_ros.core import costs as cost_tables
 from ahpf_nav_ros.core import run_lock, waypoint_state
-from ahpf_nav_ros.core.basis import build_basis
+from ahpf_nav_ros.core.basis import build_basis, build_panels
 from ahpf_nav_ros.core.config import TrainingConfig
 from ahpf_nav_ros.core.executors import emit, make_runner
 from ahpf_nav_ros.core.policy import FatasPolicy, goal_features_for
@@ -184,8 +184,9 @@ def _train_waypoint(workspace, wid, config, seed, log, progress, state_file=None
         progress(0, total, 'started')
     waypoint = workspace.waypoint(wid)
     key = waypoint_state.state_key(workspace, config, seed, wid)
-    stored = _stored(state_file, key, log, wid)
+    # the safe initial policy alone is one stage: there is nothing to keep or resume
     keep = state_file is not None and config.method != 'initial'
+    stored = _stored(state_file, key, log, wid) if keep else None
     resume = None
     if stored is None:
         panels, basis, dense, initial, init_info, refinements, refine = _safe_initial(
@@ -195,7 +196,7 @@ def _train_waypoint(workspace, wid, config, seed, log, progress, state_file=None
         # the panels and the dense sample are built again as the first run built them
         t0 -= stored.elapsed_s
         refine, refinements = stored.refine, stored.refinements
-        panels, _ = build_basis(workspace, config, refine)
+        panels, _ = build_panels(workspace, config, refine)
         initial, init_info, constraints = stored.initial, stored.init_info, stored.constraints
         dense = dense_sample(initial.basis, panels, config)
         if stored.optimiser is not None:
