@@ -259,6 +259,9 @@ def train_and_judge(entry, args, row, config):
     """
     ws = entry.workspace
     part = args.waypoints
+    if part:
+        # also on a row whose training fails: it is still that part's row
+        row['part'] = [w for w in ws.waypoint_ids if w in part]
     with policy_dir(entry, args) as out:
         t0 = time.perf_counter()
         try:
@@ -274,8 +277,6 @@ def train_and_judge(entry, args, row, config):
             return
         row['train_s'] = time.perf_counter() - t0
         manifest = policy_set.manifest
-    if part:
-        row['part'] = [w for w in ws.waypoint_ids if w in part]
     entries = manifest.get('waypoints', [])
     margins = [e['safety']['worst_margin'] for e in entries if e.get('safety')]
     failed = sorted(policy_set.failed)
@@ -397,6 +398,17 @@ MAP_KEYS = ('kind', 'source', 'size', 'robot_radius', 'boundary_m', 'holes', 'pa
             'thinnest_wall_m', 'source_clearance_m', 'sources_near_free_space')
 
 
+#: ``--json`` arguments that change a part's figures: parts combine only if these agree.
+SETTING_ARGS = ('seed', 'method', 'set', 'trials', 'vstar_resolution', 'vstar_shifts')
+
+
+def _judged(figures):
+    """The figures of a waypoint that a run with the same settings gives again (not its
+    seconds or memory, which another machine or load changes)."""
+    per, ratios, *counts = figures
+    return (per['worst_margin'], per['failed'], ratios, *counts)
+
+
 def _part_figures(row):
     """Per waypoint id (string) of a part's row: what the map's row is made of."""
     mine = row.get('per_waypoint')
@@ -419,9 +431,12 @@ def _part_figures(row):
 def combine_parts(rows):
     """One map's row from the rows of its parts (``--waypoints`` runs of any sittings).
 
-    The parts must come from the same map, ``--seed`` and ``--trials``. A part whose
-    waypoints another part also holds with the same figures (judged twice) is used once;
-    parts that share a waypoint otherwise are an error, as is a part that was not judged.
+    The parts must come from the same map and settings (``settings``: the
+    :data:`SETTING_ARGS` of the files they were read from, :func:`combine_files`). A part
+    whose waypoints another part also holds with the same figures (judged twice, or
+    trained again with the same settings; seconds and memory may differ) is used once;
+    parts that share a waypoint otherwise are an error, as is a part that was not
+    judged.
 
     Parameters
     ----------
@@ -456,13 +471,16 @@ def combine_parts(rows):
                                  f'and {row.get(key)}): not the same map')
         if row['trajectories']['trials'] != rows[0]['trajectories']['trials']:
             raise ValueError(f'{name}: the parts were judged with different --trials')
+        if row.get('settings') != rows[0].get('settings'):
+            raise ValueError(f'{name}: the parts were run with other settings '
+                             f'({rows[0].get("settings")} and {row.get("settings")})')
     figures, used = {}, []
     # the largest parts first, so that a part judged again inside a larger one is skipped
     for row in sorted(rows, key=lambda r: -len(r['part'])):
         mine = _part_figures(row)
         shared = sorted(set(mine) & set(figures), key=int)
         if shared:
-            if any(mine[w] != figures[w] for w in shared):
+            if any(_judged(mine[w]) != _judged(figures[w]) for w in shared):
                 raise ValueError(f'{name}: waypoints {", ".join(shared)} are in two parts '
                                  'with different figures (other settings or seed?)')
             if len(shared) < len(mine):
@@ -478,6 +496,7 @@ def combine_parts(rows):
     if len(ids) < first.get('waypoints', len(ids)):
         out['part'] = [int(w) for w in ids]
     out['combined_from'] = len(used)
+    out['settings'] = first.get('settings')
     per = [figures[w][0] for w in ids]
     out['feasible'] = all(r.get('feasible') for r in used)
     margins = [p['worst_margin'] for p in per if p['worst_margin'] is not None]
@@ -493,7 +512,8 @@ def combine_parts(rows):
     out['cost_ratio_mean'] = sum(c['mean'] * c['n'] for c in by_goal.values()) / n \
         if n else math.nan
     out['cost_ratio_worst'] = max((c['worst'] for c in by_goal.values()), default=math.nan)
-    worst_row = max(used, key=lambda r: r.get('cost_ratio_worst', -math.inf))
+    # NaN is written to JSON as null
+    worst_row = max(used, key=lambda r: r.get('cost_ratio_worst') or -math.inf)
     out['worst_transition'] = worst_row.get('worst_transition')
     out['failed_transitions'] = sum(r.get('failed_transitions', 0) for r in used)
     traj = {'trials': first['trajectories']['trials'],
@@ -504,6 +524,9 @@ def combine_parts(rows):
             'timed_out_examples': [e for r in used
                                    for e in r['trajectories']['timed_out_examples']][:5]}
     traj['judged'] = sum(traj['trials_by_waypoint'].values())
+    if 'part' not in out and traj['judged'] != traj['trials']:
+        raise ValueError(f'{name}: every waypoint is in the parts, yet they judged '
+                         f'{traj["judged"]} of the {traj["trials"]} random pairs')
     traj['left'] = sum(traj['left_by_waypoint'].values())
     traj['timed_out'] = sum(traj['timed_out_by_waypoint'].values())
     out['trajectories'] = traj
@@ -520,8 +543,11 @@ def combine_files(paths):
     groups = {}
     for path in paths:
         with open(path, encoding='utf-8') as stream:
-            for row in json.load(stream)['rows']:
-                groups.setdefault(row['map'], []).append(row)
+            data = json.load(stream)
+        args = data.get('args', {})
+        for row in data['rows']:
+            row = dict(row, settings={k: args.get(k) for k in SETTING_ARGS})
+            groups.setdefault(row['map'], []).append(row)
     return [combine_parts(group) for group in groups.values()]
 
 
@@ -615,7 +641,7 @@ def main(argv=None):
     if args.combine:
         try:
             rows = combine_files(args.combine)
-        except (OSError, ValueError, KeyError) as exc:
+        except (OSError, ValueError, KeyError, TypeError) as exc:
             print(f'bench_maps.py --combine: {exc}', file=sys.stderr)
             return 2
         print(' '.join(f'{t:<{w}}' if t == 'map' else f'{t:>{w}}' for t, w, _ in COLUMNS))

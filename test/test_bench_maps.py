@@ -158,7 +158,7 @@ def test_a_part_of_a_map_judges_the_same_columns_and_pairs_as_the_whole(tmp_path
 
 
 def test_combine_refuses_parts_that_do_not_fit(tmp_path, capsys):
-    row = {'map': 'paper', 'part': [1, 2], 'panels': 100, 'feasible': True,
+    row = {'map': 'paper', 'part': [1, 2], 'panels': 100, 'waypoints': 4, 'feasible': True,
            'per_waypoint': {w: {'time_s': 1.0, 'worst_margin': 0.1, 'peak_memory_gb': 1.0,
                                 'failed': False} for w in ('1', '2')},
            'cost_ratio_by_goal': {w: {'mean': 1.1, 'worst': 1.2, 'n': 3} for w in ('1', '2')},
@@ -171,7 +171,7 @@ def test_combine_refuses_parts_that_do_not_fit(tmp_path, capsys):
     overlap['per_waypoint']['3'] = overlap['per_waypoint'].pop('1')
     overlap['cost_ratio_by_goal']['3'] = overlap['cost_ratio_by_goal'].pop('1')
     other_map = dict(row, panels=101)
-    unjudged = {'map': 'paper', 'part': [3], 'panels': 100, 'feasible': False,
+    unjudged = {'map': 'paper', 'part': [3], 'panels': 100, 'waypoints': 4, 'feasible': False,
                 'error': 'RuntimeError: boom'}
     cases = [([row, overlap], 'overlap in part only'), ([row, other_map], 'differ in panels'),
              ([row, unjudged], 'was not judged: RuntimeError: boom')]
@@ -181,6 +181,23 @@ def test_combine_refuses_parts_that_do_not_fit(tmp_path, capsys):
         assert BENCH['main'](['--combine', str(path)]) == 2
         err = capsys.readouterr().err
         assert err.startswith('bench_maps.py --combine: paper: ') and reason in err, err
+    # parts of other seeds, though no waypoint is in both
+    files = []
+    for seed, part in ((0, row), (1, dict(overlap, part=[3], per_waypoint={
+            '3': overlap['per_waypoint']['3']}))):
+        files.append(tmp_path / f'seed{seed}.json')
+        files[-1].write_text(json.dumps({'args': {'seed': seed}, 'rows': [part]}))
+    assert BENCH['main'](['--combine', *map(str, files)]) == 2
+    assert 'run with other settings' in capsys.readouterr().err
+    # the same seeds: combined, and a part retrained elsewhere (other seconds) counts once
+    again = json.loads(json.dumps(row))
+    again['per_waypoint']['1']['time_s'] = 7.0
+    again['part'] = [1]
+    rows = json.loads(files[1].read_text())['rows'] + [again]
+    files[1].write_text(json.dumps({'args': {'seed': 0}, 'rows': rows}))
+    assert BENCH['main'](['--combine', *map(str, files)]) == 0
+    line = capsys.readouterr().out.splitlines()[1]
+    assert 'only waypoints 1,2,3' in line and line.endswith('(2 parts)')
 
 
 def test_a_part_naming_an_unknown_waypoint_is_a_row_with_the_reason(capsys):

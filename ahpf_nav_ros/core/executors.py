@@ -22,10 +22,12 @@ process passes them on to its ``log`` and ``progress`` callbacks as they arrive.
 """
 
 import multiprocessing
+import os
 import queue
 import threading
 import time
 import uuid
+from multiprocessing.managers import SyncManager
 
 #: A worker's event channel, set while a job runs (None: events go nowhere).
 _CHANNEL = None
@@ -136,6 +138,35 @@ def _process_job(payload, channel):
     return run_payload(payload, channel)
 
 
+def _die_with_parent(parent):
+    """End this forked process when its parent ``parent`` (a pid) dies (Linux).
+
+    The pool's workers and the manager's server outlive a parent that is killed
+    (``kill``, not Ctrl-C, which reaches the whole process group): they wait for work
+    that never comes, or train on for hours. ``PR_SET_PDEATHSIG`` has the kernel send
+    SIGKILL when the thread that forked them ends, the one that runs the pool and waits
+    for it. Elsewhere this does nothing.
+    """
+    import ctypes
+    import os
+    import signal
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)     # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        return
+    if os.getppid() != parent:
+        # the parent died before the signal was asked for
+        os._exit(1)
+
+
+def _init_worker(parent):
+    """Pool initializer: :func:`_die_with_parent`, :func:`_own_numba_start_lock`."""
+    _die_with_parent(parent)
+    _own_numba_start_lock()
+
+
 def _own_numba_start_lock():
     """Give a forked worker process a numba start-up lock of its own (pool initializer).
 
@@ -182,7 +213,9 @@ class ProcessRunner:
         # (workqueue) threading layer is fork-safe.
         context = multiprocessing.get_context('fork')
         lost = {}
-        with context.Manager() as manager:
+        manager = SyncManager(ctx=context)
+        manager.start(initializer=_die_with_parent, initargs=(os.getpid(),))
+        with manager:
             channel = manager.Queue()
             pump = _Pump(channel, on_event, _local_get)
             try:
@@ -206,7 +239,8 @@ class ProcessRunner:
 
         broken = set()
         with ProcessPoolExecutor(max_workers=workers, mp_context=context,
-                                 initializer=_own_numba_start_lock) as pool:
+                                 initializer=_init_worker,
+                                 initargs=(os.getpid(),)) as pool:
             futures = {pool.submit(_process_job, payload, channel): key
                        for key, payload in payloads}
             for future in as_completed(futures):

@@ -521,7 +521,7 @@ def train_workspace(workspace, out_dir, config=None, seed=0, jobs=1, waypoints=N
     """
     out_dir = os.fspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
-    with run_lock.hold(out_dir):
+    with run_lock.hold(out_dir, log=log):
         return _train_into(workspace, out_dir, config or workspace.training_config, seed,
                            jobs, waypoints, log, scheduler, progress, dask_local, only)
 

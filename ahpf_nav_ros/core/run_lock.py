@@ -5,7 +5,12 @@ with only the waypoints it has finished, and the one that commits first deletes 
 other's policy files as stale. :func:`hold` takes an advisory lock on the directory
 itself (``flock`` on its descriptor), so it leaves no file behind, and the kernel drops
 it when the process ends, however it ends: a killed run never leaves the directory
-locked.
+locked. A process forked while the lock is held (the local worker pool) would share the
+lock through the inherited descriptor and keep it past a killed parent, so the
+descriptor is closed in every forked child.
+
+Without ``fcntl`` (not POSIX), or on a file system that refuses ``flock``, runs are not
+guarded; :func:`hold` then logs that once and goes on.
 """
 
 import os
@@ -15,6 +20,23 @@ try:
     import fcntl
 except ImportError:  # pragma: no cover - not POSIX: runs are not guarded
     fcntl = None
+
+
+#: Descriptors this process holds a lock through (closed in forked children).
+_HELD = set()
+
+
+def _close_in_child():
+    for fd in list(_HELD):
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+    _HELD.clear()
+
+
+if hasattr(os, 'register_at_fork'):
+    os.register_at_fork(after_in_child=_close_in_child)
 
 
 class DirectoryBusyError(RuntimeError):
@@ -29,13 +51,16 @@ class DirectoryBusyError(RuntimeError):
 
 
 @contextmanager
-def hold(directory):
+def hold(directory, log=None):
     """Hold the training lock of ``directory`` for the ``with`` block.
 
     Parameters
     ----------
     directory : str
         An existing directory.
+    log : callable, optional
+        Told when the directory cannot be locked here (no ``flock``), so runs into it
+        are not guarded.
 
     Raises
     ------
@@ -43,6 +68,9 @@ def hold(directory):
         At once, if another run (another process, or another call in this one) holds it.
     """
     if fcntl is None:
+        if log:
+            log(f'{directory}: not locked (no fcntl here): make sure no other run trains '
+                'into it')
         yield
         return
     fd = os.open(directory, os.O_RDONLY)
@@ -51,7 +79,15 @@ def hold(directory):
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             raise DirectoryBusyError(directory) from None
+        except OSError as exc:
+            # some network file systems refuse flock: train unguarded rather than not
+            if log:
+                log(f'{directory}: not locked ({exc.strerror}): make sure no other run '
+                    'trains into it')
+        else:
+            _HELD.add(fd)
         yield
     finally:
+        _HELD.discard(fd)
         # closing the descriptor releases the lock
         os.close(fd)
