@@ -252,6 +252,25 @@ def ratios_by_goal(ids, ratio):
     return out
 
 
+def waypoint_totals(per):
+    """A row's ``worst_margin``, ``s_per_waypoint`` (mean), ``s_per_waypoint_max`` and
+    ``peak_memory_gb`` from per-waypoint dicts (``worst_margin`` m/s, ``time_s`` s,
+    ``peak_memory_gb``; None where unknown), NaN where no waypoint has one."""
+    per = list(per)
+    margins = [p['worst_margin'] for p in per if p['worst_margin'] is not None]
+    times = [p['time_s'] for p in per if p['time_s'] is not None]
+    peaks = [p['peak_memory_gb'] for p in per if p['peak_memory_gb']]
+    return {'worst_margin': min(margins) if margins else math.nan,
+            's_per_waypoint': float(np.mean(times)) if times else math.nan,
+            's_per_waypoint_max': float(np.max(times)) if times else math.nan,
+            'peak_memory_gb': max(peaks) if peaks else math.nan}
+
+
+def header():
+    """The table's title line."""
+    return ' '.join(f'{t:<{w}}' if t == 'map' else f'{t:>{w}}' for t, w, _ in COLUMNS)
+
+
 def train_and_judge(entry, args, row, config):
     """Train with ``config`` (into :func:`policy_dir`) and fill in ``row``.
 
@@ -278,7 +297,6 @@ def train_and_judge(entry, args, row, config):
         row['train_s'] = time.perf_counter() - t0
         manifest = policy_set.manifest
     entries = manifest.get('waypoints', [])
-    margins = [e['safety']['worst_margin'] for e in entries if e.get('safety')]
     failed = sorted(policy_set.failed)
     passed = all(e.get('safety', {}).get('passed', False) for e in entries
                  if e['id'] not in policy_set.failed)
@@ -286,21 +304,14 @@ def train_and_judge(entry, args, row, config):
     if failed:
         row['error'] = f'waypoints {failed} failed: ' + '; '.join(
             str(policy_set.failed[w]) for w in failed)[:300]
-    row['worst_margin'] = min(margins) if margins else math.nan
-    # each entry's own training time, so waypoints reused from a kept directory count too
-    per_wp = [e['stats']['time_s'] for e in entries
-              if e.get('stats', {}).get('time_s') is not None]
-    row['s_per_waypoint'] = float(np.mean(per_wp)) if per_wp else math.nan
-    row['s_per_waypoint_max'] = float(np.max(per_wp)) if per_wp else math.nan
-    peaks = [e['stats']['peak_memory_gb'] for e in entries
-             if e.get('stats', {}).get('peak_memory_gb')]
-    row['peak_memory_gb'] = max(peaks) if peaks else math.nan
-    # what --combine needs to put parts together without counting a waypoint twice
+    # each entry's own training time, so waypoints reused from a kept directory count
+    # too; per waypoint also for --combine, to put parts together counting each once
     row['per_waypoint'] = {str(e['id']): {
         'time_s': e.get('stats', {}).get('time_s'),
         'worst_margin': e['safety']['worst_margin'] if e.get('safety') else None,
         'peak_memory_gb': e.get('stats', {}).get('peak_memory_gb'),
         'failed': e['id'] in policy_set.failed} for e in entries}
+    row.update(waypoint_totals(row['per_waypoint'].values()))
 
     if part:
         # the columns of the waypoints trained, from every other waypoint's centre
@@ -497,15 +508,8 @@ def combine_parts(rows):
         out['part'] = [int(w) for w in ids]
     out['combined_from'] = len(used)
     out['settings'] = first.get('settings')
-    per = [figures[w][0] for w in ids]
     out['feasible'] = all(r.get('feasible') for r in used)
-    margins = [p['worst_margin'] for p in per if p['worst_margin'] is not None]
-    out['worst_margin'] = min(margins) if margins else math.nan
-    times = [p['time_s'] for p in per if p['time_s'] is not None]
-    out['s_per_waypoint'] = float(np.mean(times)) if times else math.nan
-    out['s_per_waypoint_max'] = float(np.max(times)) if times else math.nan
-    peaks = [p['peak_memory_gb'] for p in per if p['peak_memory_gb']]
-    out['peak_memory_gb'] = max(peaks) if peaks else math.nan
+    out.update(waypoint_totals(figures[w][0] for w in ids))
     by_goal = {w: figures[w][1] for w in ids if figures[w][1]}
     n = sum(c['n'] for c in by_goal.values())
     out['cost_ratio_by_goal'] = by_goal
@@ -644,7 +648,7 @@ def main(argv=None):
         except (OSError, ValueError, KeyError, TypeError) as exc:
             print(f'bench_maps.py --combine: {exc}', file=sys.stderr)
             return 2
-        print(' '.join(f'{t:<{w}}' if t == 'map' else f'{t:>{w}}' for t, w, _ in COLUMNS))
+        print(header())
         for row in rows:
             print(format_row(row) + f'  ({row["combined_from"]} parts)')
         if args.json:
@@ -660,8 +664,7 @@ def main(argv=None):
         parser.error('--waypoints needs exactly one map in --maps')
     with tempfile.TemporaryDirectory(prefix='bench_maps_') as tmp:
         cache = args.cache or tmp
-        print(' '.join(f'{t:<{w}}' if t == 'map' else f'{t:>{w}}' for t, w, _ in COLUMNS),
-              flush=True)
+        print(header(), flush=True)
         rows = []
         for k, name in enumerate(names):
             log(f'--- {name} ({k + 1}/{len(names)})')

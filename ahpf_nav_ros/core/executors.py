@@ -148,7 +148,6 @@ def _die_with_parent(parent):
     for it. Elsewhere this does nothing.
     """
     import ctypes
-    import os
     import signal
 
     try:
