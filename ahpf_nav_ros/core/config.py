@@ -98,8 +98,10 @@ class TrainingConfig:
         ``2 * rbf_grid - 1``, so the goals half-way between training goals are in it).
     qp_solver : str
         Per-goal QP solver: ``'daqp'`` (dual active set, warm-started, exact to
-        round-off; default), ``'nnls'`` (Lawson-Hanson least-distance programme, exact,
-        the reference) or ``'osqp'`` (approximate). See :mod:`.qp`.
+        round-off; default), ``'goldfarb_idnani'`` (the same kind of method, compiled
+        here; the same optimum, faster on large maps), ``'nnls'`` (Lawson-Hanson
+        least-distance programme, exact, the reference) or ``'osqp'`` (approximate). See
+        :mod:`.qp`.
     cutting_plane_rounds : int
         How often the initial QP is re-solved with the dense check's violations added.
     ridge : float
@@ -259,7 +261,8 @@ class TrainingConfig:
     def validate(self, key='training'):
         """Check ranges; raise :class:`WorkspaceError` naming the field."""
         choices = {'basis_kind': ('panel', 'point'), 'method': ('qp', 'pgd', 'initial'),
-                   'warm_start': ('eikonal', 'min_norm'), 'qp_solver': ('daqp', 'nnls', 'osqp'),
+                   'warm_start': ('eikonal', 'min_norm'),
+                   'qp_solver': ('daqp', 'goldfarb_idnani', 'nnls', 'osqp'),
                    'speed_law': ('paper', 'optimal'),
                    'goal_features': ('rbf', 'bilinear')}
         for name, allowed in choices.items():

@@ -15,6 +15,10 @@ Per-goal solvers (``TrainingConfig.qp_solver``):
   active-set method adds those rows one by one (cost ~ K^3), from a neighbour's set it
   needs a few dozen changes. Measured on one warehouse goal (K = 520, 4,160 rows):
   NNLS 12-17 s, DAQP cold 2.8-5.2 s, DAQP warm 0.23-0.35 s, all within 2e-12.
+* ``'goldfarb_idnani'``: the same kind of method, compiled here with numba
+  (:mod:`.dual_active_set`): the same optimum, and the same warm starts and fallbacks as
+  ``'daqp'`` (the two share every code path here but the solve itself); 2-3 x faster
+  per solve on 2,000-panel maps (docs/performance.md).
 * ``'nnls'``: Lawson and Hanson's reduction to one NNLS problem (scipy), exact; the
   reference, and the source of infeasibility certificates.
 * ``'osqp'``: ADMM, approximate; also used for the lifted form.
@@ -34,11 +38,16 @@ import osqp
 from scipy import linalg, sparse
 from scipy.optimize import nnls
 
+from ahpf_nav_ros.core import dual_active_set
+
 #: DAQP settings that make its answers exact to round-off on the safety QPs (its
 #: default primal tolerance, 1e-6, left them 1e-4 off the optimum).
 DAQP_SETTINGS = {'primal_tol': 1e-10, 'dual_tol': 1e-14, 'eps_prox': 0.0,
                  'iter_limit': 200000}
 DAQP_OPTIMAL = 1
+#: The exact active-set solvers: DAQP and :mod:`.dual_active_set`. Both take and give
+#: multipliers of the same sign, and share every code path here but the solve.
+ACTIVE_SET_SOLVERS = ('daqp', 'goldfarb_idnani')
 DAQP_OPTIMAL_INEXACT = 4
 DAQP_INFEASIBLE = -1
 #: A DAQP answer flagged inexact (an optimum found after cycling, with the rounding level
@@ -258,7 +267,7 @@ class DaqpWorkspace:
 
 
 def solve_ldp_daqp(G, h, dual_start=None, confirm=True, fallback=True, iter_limit=None,
-                   retry_cold=True, accept_inexact=True, workspace=None):
+                   retry_cold=True, accept_inexact=True, workspace=None, engine='daqp'):
     """``min ||x||^2  s.t.  G x >= h`` with DAQP, optionally warm-started.
 
     Parameters
@@ -288,6 +297,11 @@ def solve_ldp_daqp(G, h, dual_start=None, confirm=True, fallback=True, iter_limi
         rows, ``G`` the same object; ``dual_start`` then goes unused), and it is left
         holding this solve, or reset if the attempt did not end optimal. What follows
         a first attempt that did not (a retry from scratch, NNLS) is as without it.
+        With ``engine='goldfarb_idnani'`` it is a
+        :class:`.dual_active_set.ActiveSetWorkspace`.
+    engine : str
+        ``'daqp'``, or ``'goldfarb_idnani'`` (:mod:`.dual_active_set`; its flags are
+        DAQP's, and it never ends inexact).
 
     Returns
     -------
@@ -320,6 +334,9 @@ def solve_ldp_daqp(G, h, dual_start=None, confirm=True, fallback=True, iter_limi
         if workspace is not None:
             settings = {k: v for k, v in kwargs.items() if k != 'dual_start'}
             x, flag, info, warm = workspace.solve(G, h, kwargs.get('dual_start'), settings)
+        elif engine == 'goldfarb_idnani':
+            x, flag, info = dual_active_set.solve(
+                G, h, kwargs.get('dual_start'), kwargs['primal_tol'], kwargs['iter_limit'])
         else:
             x, _, flag, info = daqp.solve(np.eye(n), np.zeros(n), G, np.full(len(h), 1e30),
                                           h, np.zeros(len(h), dtype=np.int32), **kwargs)
@@ -421,9 +438,10 @@ def solve_lsi_gram(gram, rhs, ridge, G, h, solver='nnls', dual_start=None, confi
     scale = np.maximum(np.linalg.norm(G_z, axis=1), 1e-300)
     G_z /= scale[:, None]
     h = h / scale
-    if solver == 'daqp':
+    if solver in ACTIVE_SET_SOLVERS:
         z, duals, iterations = solve_ldp_daqp(G_z, h - G_z @ d, dual_start, confirm,
-                                              fallback=fallback, retry_cold=retry_cold)
+                                              fallback=fallback, retry_cold=retry_cold,
+                                              engine=solver)
         if info is not None:
             info['iterations'] = iterations
         return linalg.solve_triangular(R, z + d), duals
@@ -470,13 +488,14 @@ def _fit_exact(blk, ridge, solver, dual_start, confirm):
     scale = float(np.trace(gram))
     escalation = cache.setdefault('escalation', {})
     # tenfold steps above the least relative ridge, as far as earlier goals needed
-    steps = escalation.get('steps', 0) if solver == 'daqp' else 0
+    steps = escalation.get('steps', 0) if solver in ACTIVE_SET_SOLVERS else 0
     least = max(ridge, 1e-12, FIT_RELATIVE_RIDGE * scale)
     info = {'iterations': 0}
     stalled = 0
     while True:
         ridge = least * 10.0 ** steps
-        last = solver != 'daqp' or ridge >= FIT_MAX_RELATIVE_RIDGE * scale * (1 - 1e-9)
+        last = (solver not in ACTIVE_SET_SOLVERS
+                or ridge >= FIT_MAX_RELATIVE_RIDGE * scale * (1 - 1e-9))
         try:
             y, extra = solve_lsi_gram(gram, rhs, ridge, blk.A, blk.b, solver=solver,
                                       dual_start=dual_start, confirm=confirm, info=info,
@@ -488,7 +507,7 @@ def _fit_exact(blk, ridge, solver, dual_start, confirm):
             steps += 1
             # the start may be what stalled: the larger ridge starts from scratch
             dual_start = None
-    if solver == 'daqp':
+    if solver in ACTIVE_SET_SOLVERS:
         # steps started at the shared count and only grew
         escalation['steps'] = steps
         return y, extra, stalled + info['iterations']
@@ -509,10 +528,11 @@ def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, con
     t0 = time.perf_counter()
     duals = None
     if min_norm or not blk.has_fit():
-        if solver == 'daqp':
+        if solver in ACTIVE_SET_SOLVERS:
             y, duals, iterations = solve_ldp_daqp(blk.A, blk.b, dual_start, confirm,
                                                   fallback=fallback, accept_inexact=fallback,
-                                                  retry_cold=fallback, workspace=workspace)
+                                                  retry_cold=fallback, workspace=workspace,
+                                                  engine=solver)
         else:
             y, iterations = solve_ldp(blk.A, blk.b)
     else:
@@ -610,11 +630,15 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
     # from their own multipliers, 98-215 iterations and 8-16 s chained;
     # docs/performance.md). Only the first goal, and one after a failure or a memo
     # hit, starts from its own multipliers (or its neighbour's).
-    workspace = DaqpWorkspace() if solver == 'daqp' and min_norm else None
+    workspace = None
+    if min_norm and solver == 'daqp':
+        workspace = DaqpWorkspace()
+    elif min_norm and solver == 'goldfarb_idnani':
+        workspace = dual_active_set.ActiveSetWorkspace()
     chained = False
     for j in (range(len(blocks)) if order is None else order):
         blk = blocks[j]
-        if solver in ('nnls', 'daqp'):
+        if solver == 'nnls' or solver in ACTIVE_SET_SOLVERS:
             if memo is not None and keys is not None and j in memo and memo[j][0] == keys[j]:
                 _, rows[j], last = memo[j]
                 new_duals[j] = last
@@ -677,7 +701,7 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
     result = QpResult(W_free, '/'.join(sorted(statuses)), totals['solve_time'],
                       totals['setup_time'], totals['iterations'], totals['n_variables'],
                       totals['n_constraints'], totals['nnz'], worst)
-    result.duals = new_duals if solver == 'daqp' else None
+    result.duals = new_duals if solver in ACTIVE_SET_SOLVERS else None
     return result
 
 
