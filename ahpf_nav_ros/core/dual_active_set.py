@@ -36,7 +36,13 @@ from scipy import linalg
 #: Exit flags, DAQP's values for the same outcomes.
 OPTIMAL = 1
 INFEASIBLE = -1
+CYCLING = -2
 ITERATION_LIMIT = -4
+
+#: Steps in a row that change nothing (a dropped row whose multiplier was already zero)
+#: before the solve is called cycling. Every other step raises the dual objective, so
+#: only such steps can repeat a working set.
+ZERO_STEPS = 1000
 
 #: Full pricing (every row's slack) once in this many rows added; between, only the
 #: :data:`PRICING_POOL` rows most violated at the last full pass are looked at.
@@ -172,6 +178,7 @@ def _iterate(G, h, U, Ga, lam, idx, pos, meta, x, tol, max_iter, refresh, pool):
     for i in range(q):
         active[idx[i]] = True
     it = 0
+    idle = 0
     cand = np.empty(0, dtype=np.int64)
     since = refresh
     while True:
@@ -252,6 +259,12 @@ def _iterate(G, h, U, Ga, lam, idx, pos, meta, x, tol, max_iter, refresh, pool):
                 q += 1
                 meta[Q] = q
                 break
+            if t1 > 0.0:
+                idle = 0
+            else:
+                idle += 1
+                if idle > ZERO_STEPS:
+                    return CYCLING, it
             if not dependent:
                 sp += t1 * zz
             for i in range(q):
@@ -296,7 +309,8 @@ class ActiveSetWorkspace:
         -------
         x : ndarray, shape (n,)
         flag : int
-            :data:`OPTIMAL`, :data:`INFEASIBLE` or :data:`ITERATION_LIMIT`.
+            :data:`OPTIMAL`, :data:`INFEASIBLE`, :data:`CYCLING` or
+            :data:`ITERATION_LIMIT`.
         info : dict
             ``iterations`` and ``lam`` (shape (R,), DAQP's sign).
         warm : bool
