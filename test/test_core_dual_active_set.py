@@ -183,7 +183,7 @@ def test_the_policy_qp_of_a_real_waypoint_matches_nnls_and_daqp(waypoint_blocks)
 
 
 def test_a_waypoint_trains_to_the_same_policy_with_either_solver(paper_workspace,
-                                                                  paper_config):
+                                                                 paper_config):
     """The whole trainer (initial policy, cutting rounds, fits, safe steps) on the paper
     map's waypoint 3: the solvers find the same optima, so the policy and every round's
     cost agree to round-off."""
