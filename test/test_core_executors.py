@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 
 import pytest
 
@@ -57,6 +58,25 @@ def test_without_a_handler_a_lost_job_raises_after_the_others_finish(tmp_path):
                                                  results.__setitem__)
     assert list(info.value.lost) == [2]
     assert results == {5: 50}
+
+
+def _raising_job(key):
+    if key == 2:
+        raise ValueError('a bug in job 2')
+    # the others end after it, as long waypoints do
+    time.sleep(1.0)
+    return 10 * key
+
+
+def test_a_job_that_raises_lets_the_others_hand_on_their_results_then_raises():
+    results = {}
+    payloads = [(k, {'fn': _raising_job, 'args': (k,), 'threads': 1}) for k in (1, 2, 3, 4)]
+    with pytest.raises(ValueError, match='a bug in job 2') as info:
+        ProcessRunner(2, log=lambda m: None).run(payloads, lambda e: None,
+                                                 results.__setitem__)
+    # before, the error left the pool at once and the jobs after it were never handed on
+    assert results == {1: 10, 3: 30, 4: 40}
+    assert any('in job 2' in note for note in info.value.__notes__)
 
 
 # Run in a process of its own: on a fault it hangs, and so would every later test here.

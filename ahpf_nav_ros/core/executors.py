@@ -237,6 +237,7 @@ class ProcessRunner:
         from concurrent.futures.process import BrokenProcessPool
 
         broken = set()
+        raised = []
         with ProcessPoolExecutor(max_workers=workers, mp_context=context,
                                  initializer=_init_worker,
                                  initargs=(os.getpid(),)) as pool:
@@ -248,7 +249,17 @@ class ProcessRunner:
                 except BrokenProcessPool:
                     broken.add(futures[future])
                     continue
+                except Exception as exc:  # noqa: BLE001 - raised again below
+                    # a job's own error (a bug): the jobs still running are hours on a
+                    # large map, and their results must still reach on_result
+                    raised.append((futures[future], exc))
+                    continue
                 on_result(futures[future], outcome)
+        if raised:
+            key, exc = raised[0]
+            exc.add_note(f'in job {key}, raised in its worker process; the other jobs '
+                         'finished and were handed on first')
+            raise exc
         return [key for key, _ in payloads if key in broken]
 
 
