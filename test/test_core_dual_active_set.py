@@ -82,6 +82,28 @@ def test_infeasible_rows_are_reported():
     assert cert[0] > 0 and cert[1] > 0 and cert[2] == pytest.approx(0.0, abs=1e-12)
 
 
+@pytest.mark.parametrize('seed', range(4))
+def test_infeasible_rows_that_fill_the_space_are_reported(seed):
+    """Many more rows than columns, nearly parallel in pairs and none met: the active
+    set fills all ``n`` dimensions before the conflict shows. It must stop there (a
+    row past ``n`` wrote beyond the factor's buffers: a gen-05 waypoint raised
+    ``ValueError`` from inside the solver)."""
+    rng = np.random.default_rng(40 + seed)
+    n = 12
+    G = rng.normal(size=(6 * n, n))
+    G = np.vstack([G, -G + 1e-7 * rng.normal(size=G.shape)])
+    G /= np.linalg.norm(G, axis=1)[:, None]
+    h = np.full(len(G), 0.5)               # g x >= 0.5 and about -g x >= 0.5
+    for start in (None, np.ones(len(h))):
+        x, flag, info = das.solve(G, h, start)
+        assert flag == das.INFEASIBLE
+        assert np.count_nonzero(info['lam']) <= n
+    ws = das.ActiveSetWorkspace()
+    for shift in (0.0, 0.1, 0.2):
+        _, flag, _, _ = ws.solve(G, h + shift, None, {'primal_tol': 1e-10, 'iter_limit': 10**5})
+        assert flag == das.INFEASIBLE
+
+
 def test_the_iteration_limit_is_a_stall():
     rng = np.random.default_rng(3)
     G, h = feasible_problem(rng, 30, 90)

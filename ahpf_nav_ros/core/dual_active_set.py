@@ -220,12 +220,14 @@ def _iterate(G, h, U, Ga, lam, idx, pos, meta, x, tol, max_iter, refresh, pool):
             if it > max_iter:
                 return ITERATION_LIMIT, it
             # r: the active multipliers' change per unit of lam_p; zz = |z|^2 for the
-            # primal direction z = g_p - G_A^T r (never formed: x follows from lam)
+            # primal direction z = g_p - G_A^T r (never formed: x follows from lam),
+            # which is also the factor's next pivot squared, gg - |w|^2: through w it
+            # takes one triangular solve's rounding, not two
             _solve_ut(U, q, v, w)
             _solve_u(U, q, w, r)
             zz = gg
             for i in range(q):
-                zz -= v[i] * r[i]
+                zz -= w[i] * w[i]
             k = -1
             t1 = np.inf
             for i in range(q):
@@ -234,7 +236,10 @@ def _iterate(G, h, U, Ga, lam, idx, pos, meta, x, tol, max_iter, refresh, pool):
                     if ratio < t1:
                         t1 = ratio
                         k = i
-            dependent = zz <= DEPENDENT_TOLERANCE * gg
+            # n independent rows span the space: a further row is dependent whatever
+            # the rounding says (on gen-05, a raised margin that was infeasible filled
+            # the active set and rounding let row n + 1 in, past the buffers)
+            dependent = q >= n or zz <= DEPENDENT_TOLERANCE * gg
             t2 = np.inf if dependent else -sp / zz
             if k < 0 and dependent:
                 # g_p is a non-negative combination of active rows that its slack
