@@ -17,8 +17,8 @@ Per-goal solvers (``TrainingConfig.qp_solver``):
   NNLS 12-17 s, DAQP cold 2.8-5.2 s, DAQP warm 0.23-0.35 s, all within 2e-12.
 * ``'goldfarb_idnani'``: the same kind of method, compiled here with numba
   (:mod:`.dual_active_set`): the same optimum, and the same warm starts and fallbacks as
-  ``'daqp'`` (the two share every code path here but the solve itself); 2-3 x faster
-  per solve on 2,000-panel maps (docs/performance.md).
+  ``'daqp'`` (the two share every code path here but the solve itself); 2-6 x faster
+  per solve on 2,000-panel maps, but not the default yet (docs/performance.md).
 * ``'nnls'``: Lawson and Hanson's reduction to one NNLS problem (scipy), exact; the
   reference, and the source of infeasibility certificates.
 * ``'osqp'``: ADMM, approximate; also used for the lifted form.
