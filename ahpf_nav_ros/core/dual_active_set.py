@@ -313,6 +313,8 @@ class ActiveSetWorkspace:
         Returns
         -------
         x : ndarray, shape (n,)
+            The optimum when ``flag`` is :data:`OPTIMAL` (otherwise the point of the
+            last pricing pass).
         flag : int
             :data:`OPTIMAL`, :data:`INFEASIBLE`, :data:`CYCLING` or
             :data:`ITERATION_LIMIT`.
@@ -338,8 +340,8 @@ class ActiveSetWorkspace:
         q = state['meta'][Q]
         lam = np.zeros(len(h))
         lam[state['idx'][:q]] = -state['lam'][:q]
-        # the final working set's point, not the last step's
-        _primal(state['Ga'], state['lam'], state['pos'], state['meta'], x)
+        # x needs no pass of its own: an optimal _iterate formed it from the final
+        # working set just before its last pricing pass
         self.model, self.G = state, G
         return x, flag, {'iterations': iterations, 'lam': lam}, warm
 
