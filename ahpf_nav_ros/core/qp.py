@@ -45,9 +45,6 @@ from ahpf_nav_ros.core import dual_active_set
 DAQP_SETTINGS = {'primal_tol': 1e-10, 'dual_tol': 1e-14, 'eps_prox': 0.0,
                  'iter_limit': 200000}
 DAQP_OPTIMAL = 1
-#: The exact active-set solvers: DAQP and :mod:`.dual_active_set`. Both take and give
-#: multipliers of the same sign, and share every code path here but the solve.
-ACTIVE_SET_SOLVERS = ('daqp', 'goldfarb_idnani')
 DAQP_OPTIMAL_INEXACT = 4
 DAQP_INFEASIBLE = -1
 #: A DAQP answer flagged inexact (an optimum found after cycling, with the rounding level
@@ -264,6 +261,14 @@ class DaqpWorkspace:
         """Forget the working set (after a solve that did not end optimal)."""
         self.model = None
         self.G = None
+
+
+#: The exact active-set solvers and the workspace each keeps between the goals of a QP
+#: (:mod:`.dual_active_set` takes and gives DAQP's flags and multipliers, and shares
+#: every code path here but the solve).
+ACTIVE_SET_WORKSPACES = {'daqp': DaqpWorkspace,
+                         'goldfarb_idnani': dual_active_set.ActiveSetWorkspace}
+ACTIVE_SET_SOLVERS = tuple(ACTIVE_SET_WORKSPACES)
 
 
 def solve_ldp_daqp(G, h, dual_start=None, confirm=True, fallback=True, iter_limit=None,
@@ -630,11 +635,8 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
     # from their own multipliers, 98-215 iterations and 8-16 s chained;
     # docs/performance.md). Only the first goal, and one after a failure or a memo
     # hit, starts from its own multipliers (or its neighbour's).
-    workspace = None
-    if min_norm and solver == 'daqp':
-        workspace = DaqpWorkspace()
-    elif min_norm and solver == 'goldfarb_idnani':
-        workspace = dual_active_set.ActiveSetWorkspace()
+    workspace = ACTIVE_SET_WORKSPACES[solver]() if min_norm and \
+        solver in ACTIVE_SET_WORKSPACES else None
     chained = False
     for j in (range(len(blocks)) if order is None else order):
         blk = blocks[j]
