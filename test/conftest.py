@@ -39,6 +39,32 @@ def paper_basis(paper_workspace, paper_config):
 
 
 @pytest.fixture(scope='session')
+def paper_safety_blocks(paper_workspace, paper_config, paper_basis):
+    """A function ``(waypoint_id, goals=None) -> (blocks, S)``: the normalised safety rows
+    of the paper workspace's waypoint at its RBF training goals (``goals``: indices into
+    them, default all), one ``qp.GoalBlock`` each, and their goal features ``S``, shape
+    (M, F)."""
+    from ahpf_nav_ros.core.policy import RbfGoalFeatures
+    from ahpf_nav_ros.core.qp import GoalBlock
+    from ahpf_nav_ros.core.safety import constraint_points, normalised_rows
+
+    panels, basis = paper_basis
+    points, normals = constraint_points(panels, paper_config)
+
+    def blocks_of(waypoint_id, goals=None):
+        wp = paper_workspace.waypoint(waypoint_id)
+        features = RbfGoalFeatures.for_region(wp, paper_config.rbf_grid,
+                                              paper_config.rbf_overlap)
+        centres = features.centers if goals is None else features.centers[list(goals)]
+        S = features(centres)
+        blocks = [GoalBlock(s, *normalised_rows(basis, points, normals, g,
+                                                paper_config.safety_margin))
+                  for g, s in zip(centres, S)]
+        return blocks, S
+    return blocks_of
+
+
+@pytest.fixture(scope='session')
 def paper_initial(paper_workspace, paper_config, paper_basis):
     """Per waypoint id ``(policy, info)`` from ``safety.initial_policy`` with defaults."""
     from ahpf_nav_ros.core.safety import initial_policy

@@ -166,22 +166,10 @@ def test_fits_through_the_least_squares_reduction_match_nnls():
 
 
 @pytest.fixture(scope='module')
-def waypoint_blocks(paper_workspace, paper_config, paper_basis):
+def waypoint_blocks(paper_safety_blocks):
     """Real safety rows of the paper workspace's waypoint 3 (behind the wall) at its
     nine training goals."""
-    from ahpf_nav_ros.core.policy import RbfGoalFeatures
-    from ahpf_nav_ros.core.qp import GoalBlock
-    from ahpf_nav_ros.core.safety import constraint_points, normalised_rows
-
-    panels, basis = paper_basis
-    wp = paper_workspace.waypoint(3)
-    features = RbfGoalFeatures.for_region(wp, paper_config.rbf_grid, paper_config.rbf_overlap)
-    points, normals = constraint_points(panels, paper_config)
-    S = features(features.centers)
-    blocks = [GoalBlock(s, *normalised_rows(basis, points, normals, g,
-                                            paper_config.safety_margin))
-              for g, s in zip(features.centers, S)]
-    return blocks, S
+    return paper_safety_blocks(3)
 
 
 def test_the_policy_qp_of_a_real_waypoint_matches_nnls_and_daqp(waypoint_blocks):

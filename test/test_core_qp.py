@@ -8,12 +8,10 @@ import numpy as np
 import pytest
 
 from ahpf_nav_ros.core import qp
-from ahpf_nav_ros.core.policy import RbfGoalFeatures
 from ahpf_nav_ros.core.qp import (GoalBlock, InfeasibleError, SolverStalledError, _fit_exact,
                                   solve_ldp, solve_ldp_daqp, solve_lsi, solve_per_goal,
                                   solve_policy_qp)
-from ahpf_nav_ros.core.safety import (constraint_points, dense_check, initial_policy,
-                                      normalised_rows)
+from ahpf_nav_ros.core.safety import dense_check, initial_policy
 
 # osqp 1.1 warns on every solve that a default will change; not ours to fix here
 pytestmark = pytest.mark.filterwarnings('ignore::PendingDeprecationWarning')
@@ -542,21 +540,11 @@ def test_a_fit_given_as_its_gram_matrix_is_the_fit_given_as_its_design(solver):
 
 
 @pytest.fixture(scope='module')
-def safety_blocks(paper_workspace, paper_config, paper_basis):
+def safety_blocks(paper_safety_blocks):
     """Normalised safety rows of three RBF centres of waypoint 1 (OSQP converges there in
     a few hundred iterations; behind the wall, at waypoint 3, it needs tens of
     thousands)."""
-    panels, basis = paper_basis
-    wp = paper_workspace.waypoint(1)
-    features = RbfGoalFeatures.for_region(wp, paper_config.rbf_grid, paper_config.rbf_overlap)
-    points, normals = constraint_points(panels, paper_config)
-    goals = features.centers[[0, 4, 8]]
-    S = features(goals)
-    blocks = []
-    for g, s in zip(goals, S):
-        A, b = normalised_rows(basis, points, normals, g, paper_config.safety_margin)
-        blocks.append(GoalBlock(s, A, b))
-    return blocks, S
+    return paper_safety_blocks(1, [0, 4, 8])
 
 
 def test_ldp_matches_osqp_on_a_real_safety_block(safety_blocks):
