@@ -309,6 +309,55 @@ def test_margins_raised_by_an_earlier_solve_fall_back_to_the_base_ones(
     assert len(per_goal) == m + 1 and all(': solved in ' in line for line in per_goal[1:])
 
 
+@pytest.mark.parametrize('solver', ['daqp', 'goldfarb_idnani'])
+def test_a_raised_goal_that_reaches_its_iteration_limit_counts_as_a_stall(
+        solver, paper_workspace, paper_config, paper_basis, paper_initial, monkeypatch):
+    """At raised margins a minimum-norm goal may take RAISED_ITERATIONS_PER_COLUMN
+    iterations per basis function; one that needs more is at the edge of feasibility,
+    so every goal goes back to its base margin, and no ceiling is set (a stall proves
+    nothing). At base margins the limit does not apply."""
+    from dataclasses import replace
+
+    from ahpf_nav_ros.core import safety
+    from ahpf_nav_ros.core.safety import dense_sample, raised_first, solve_with_cuts
+
+    panels, basis = paper_basis
+    config = replace(paper_config, qp_solver=solver)
+    policy, info = paper_initial[2]
+    dense = dense_sample(basis, panels, config)
+    wp = paper_workspace.waypoint(2)
+    monkeypatch.setattr(safety, 'SLOW_GOAL_S', 0.0)   # a line per goal
+    runs = {}
+    default, one = safety.RAISED_ITERATIONS_PER_COLUMN, 1.0 / len(basis)
+    for per_column in (default, one):
+        monkeypatch.setattr(safety, 'RAISED_ITERATIONS_PER_COLUMN', per_column)
+        constraints = info['constraints'].copy()
+        # 1.5 x: feasible (waypoint 2 is infeasible from 12 x on, tests above), but
+        # not within one iteration from the base margins' multipliers
+        constraints.margins = 1.5 * constraints.base
+        first = raised_first(constraints)[0]
+        lines = []
+        W, rounds = solve_with_cuts(policy, wp, config, constraints, dense, max_rounds=0,
+                                    log=lines.append)
+        runs[per_column] = (W, constraints, lines, first)
+    W, constraints, lines, _ = runs[default]
+    np.testing.assert_allclose(constraints.margins, 1.5 * constraints.base)
+    assert not any('stalled' in line for line in lines)
+    W, constraints, lines, first = runs[one]
+    m = len(constraints.base)
+    assert lines[0].startswith(f'  QP 0, goal {first + 1} of {m} at (')
+    assert lines[0].endswith(' s') and ': stalled after ' in lines[0]
+    assert lines[1] == (f'  QP 0, goal {first + 1} of {m}: stalled at its raised margin '
+                        f'{1.5 * constraints.base[first]:.4f} m/s: every goal back to its '
+                        'base margin')
+    np.testing.assert_array_equal(constraints.margins, constraints.base)
+    assert np.all(np.isinf(constraints.ceiling))
+    # then every goal at its base margin, where one iteration is no limit
+    per_goal = [line for line in lines[2:] if line.startswith('  QP 0, goal ')]
+    assert len(per_goal) == m and all(': solved in ' in line for line in per_goal)
+    assert np.all(np.isfinite(W))
+
+
 def test_a_raised_margin_found_infeasible_is_not_tried_again(
         paper_workspace, paper_config, paper_basis, paper_initial, monkeypatch):
     """Points are only ever added, so a goal infeasible at a margin stays so: a later

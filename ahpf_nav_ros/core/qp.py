@@ -520,7 +520,7 @@ def _fit_exact(blk, ridge, solver, dual_start, confirm):
 
 
 def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, confirm=True,
-                       fallback=True, workspace=None):
+                       fallback=True, workspace=None, iter_limit=None):
     """One goal's QP exactly; returns ``(QpResult, duals or None)``.
 
     ``fallback``: see :func:`solve_ldp_daqp` (minimum-norm QPs; a stalled fit is retried
@@ -528,7 +528,8 @@ def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, con
     as the edge of feasibility: an answer DAQP flags inexact counts as one too, and a
     stall from ``dual_start`` is not tried again from scratch (on the depot's waypoint 6
     both goals that cycled warm cycled again cold: 1,204 and 1,350 s more for the same
-    verdict). ``workspace``: see :func:`solve_ldp_daqp` (minimum-norm DAQP only).
+    verdict). ``workspace`` and ``iter_limit``: see :func:`solve_ldp_daqp` (minimum-norm
+    QPs only).
     """
     t0 = time.perf_counter()
     duals = None
@@ -537,7 +538,7 @@ def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, con
             y, duals, iterations = solve_ldp_daqp(blk.A, blk.b, dual_start, confirm,
                                                   fallback=fallback, accept_inexact=fallback,
                                                   retry_cold=fallback, workspace=workspace,
-                                                  engine=solver)
+                                                  engine=solver, iter_limit=iter_limit)
         else:
             y, iterations = solve_ldp(blk.A, blk.b)
     else:
@@ -551,7 +552,7 @@ def _solve_block_exact(blk, ridge, min_norm, solver='nnls', dual_start=None, con
 def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
                    solver='daqp', duals=None, confirm=True, memo=None, keys=None,
                    stop_at_first=False, stalled_is_infeasible=False, on_goal=None,
-                   order=None, **kwargs):
+                   order=None, iter_limit=None, **kwargs):
     """Solve the policy QP goal by goal, then ``W = pinv(S) Y``.
 
     With no more goals than features (``M <= F``) and ``S`` of full row rank, every
@@ -603,6 +604,10 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
         ``stop_at_first``, a caller that expects some goal to fail puts it first: the
         goals solved before a failure are solved for nothing when the caller then
         changes every goal's rows.
+    iter_limit : int, optional
+        ``'daqp'`` / ``'goldfarb_idnani'``, minimum norm: the active-set iterations a
+        goal may take (default that of :data:`DAQP_SETTINGS`); a goal that reaches it
+        has stalled (with ``stalled_is_infeasible``: counts as infeasible).
     **kwargs
         Passed to :func:`solve_policy_qp`.
 
@@ -657,7 +662,7 @@ def solve_per_goal(blocks, features, ridge=0.0, min_norm=True, warm_start=None,
                 try:
                     res, dual = _solve_block_exact(blk, ridge, min_norm, solver, start,
                                                    confirm, fallback=not stalled_is_infeasible,
-                                                   workspace=workspace)
+                                                   workspace=workspace, iter_limit=iter_limit)
                 except SolverStalledError as stalled:
                     exc = InfeasibleError(f'goal {j}: {stalled}')
                     exc.stalled = True

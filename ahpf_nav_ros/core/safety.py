@@ -31,6 +31,10 @@ EDGE_DIP_RATIO = 10.0
 SWING_RATIO = 2.0
 #: Goals of the initial policy's QPs slower than this are logged one by one, s.
 SLOW_GOAL_S = 30.0
+#: A minimum-norm goal at raised margins may take this many active-set iterations per
+#: basis function before it counts as stalled, so as infeasible there (see
+#: :func:`solve_with_cuts`).
+RAISED_ITERATIONS_PER_COLUMN = 2
 
 
 def constraint_fractions(count, inset=0.02):
@@ -517,7 +521,7 @@ def conflict_points(sample, certificate, count=8):
 
 def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=None,
                solver='daqp', margins=None, confirm=True, stop_at_first=False,
-               stalled_is_infeasible=False, on_goal=None, order=None):
+               stalled_is_infeasible=False, on_goal=None, order=None, iter_limit=None):
     """Solve a policy QP whose fields are safe at every (goal, constraint point) pair.
 
     Per goal when there are no more goals than goal features (the usual case: the
@@ -552,6 +556,9 @@ def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=Non
         Per-goal split: called after each goal (see :func:`.solve_per_goal`).
     order : sequence of int, optional
         Per-goal split: the order the goals are solved in (see :func:`.solve_per_goal`).
+    iter_limit : int, optional
+        Per-goal split, minimum norm: the active-set iterations a goal may take (see
+        :func:`.solve_per_goal`).
 
     Returns
     -------
@@ -585,7 +592,8 @@ def solve_safe(features, goals, constraints, fit=None, ridge=0.0, warm_start=Non
                               memo=constraints.memo, keys=keys,
                               stop_at_first=stop_at_first,
                               stalled_is_infeasible=stalled_is_infeasible,
-                              on_goal=on_goal, order=order, **kwargs)
+                              on_goal=on_goal, order=order, iter_limit=iter_limit,
+                              **kwargs)
     return solve_policy_qp(blocks, ridge=ridge, min_norm=fit is None, warm_start=warm_start)
 
 
@@ -750,13 +758,22 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
             # 335 s of DAQP and NNLS): while margins back off, or when they were
             # raised, that counts as infeasible; only at the base margins does NNLS
             # decide.
+            # A raised margin near the edge of feasibility can keep an active-set
+            # method going for many times a cold solve: gen-05 waypoint 2's first raised
+            # goal took the compiled solver 26,179 iterations (1,645 s) from its own
+            # multipliers, where its cold first goal had taken 5,090 and DAQP ended
+            # inexact after 4,214; the field it gave was thrown away (its dip swung
+            # deeper). Warm raised solves otherwise take tens to hundreds.
+            limit = RAISED_ITERATIONS_PER_COLUMN * len(policy_template.basis) \
+                if raised and fit is None else None
             result = solve_safe(features, goals, constraints, fit=fit, ridge=config.ridge,
                                 warm_start=W if W is not None else warm_start,
                                 solver=config.qp_solver, confirm=False,
                                 stop_at_first=lowering or raised or W is not None,
                                 stalled_is_infeasible=lowering or raised,
                                 on_goal=slow_goal_log(log, round_index, goals),
-                                order=raised_first(constraints) if raised else None)
+                                order=raised_first(constraints) if raised else None,
+                                iter_limit=limit)
         except InfeasibleError as exc:
             j = getattr(exc, 'goal', None)
             if raised:
@@ -767,7 +784,9 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
                     constraints.ceiling[j] = min(constraints.ceiling[j],
                                                  constraints.margins[j])
                 if log and j is not None:
-                    log(f'  QP {round_index}, goal {j + 1} of {len(goals)}: infeasible at its '
+                    verdict = 'stalled' \
+                        if getattr(exc, 'stalled', False) else 'infeasible'
+                    log(f'  QP {round_index}, goal {j + 1} of {len(goals)}: {verdict} at its '
                         f'raised margin {constraints.margins[j]:.4f} m/s: every goal back '
                         'to its base margin')
                 constraints.margins[:] = constraints.base
