@@ -204,3 +204,24 @@ def test_a_part_naming_an_unknown_waypoint_is_a_row_with_the_reason(capsys):
     assert BENCH['main'](['--check', '--maps', 'paper', '--waypoints', '2,9']) == 0
     line = capsys.readouterr().out.strip().splitlines()[1]
     assert line.startswith('paper') and 'no waypoint [9] in paper' in line
+
+
+def test_the_committed_parts_combine_into_one_row_per_map(capsys):
+    # benchmarks/results/ keeps the judged parts of maps that train longer than a
+    # sitting; a part that does not fit the others (another map, other settings, a
+    # waypoint judged twice with other figures) would make --combine fail here
+    results = os.path.join(ROOT, 'benchmarks', 'results')
+    paths = sorted(os.path.join(results, f) for f in os.listdir(results)
+                   if f.endswith('.json'))
+    assert paths
+    rows = BENCH['combine_files'](paths)
+    named = {os.path.basename(p).split('_wp')[0] for p in paths}
+    assert {row['map'] for row in rows} == named
+    for row in rows:
+        ids = [int(w) for w in row['cost_ratio_by_goal']]
+        assert ids and len(ids) <= row['waypoints']
+        assert row['trajectories']['judged'] == sum(
+            row['trajectories']['trials_by_waypoint'].values()) > 0
+    assert BENCH['main'](['--combine', *paths]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 1 + len(rows)
