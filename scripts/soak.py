@@ -60,7 +60,8 @@ NULL_LEGS = ((2, 4), (4, 2))
 def parse_args(argv):
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--minutes', type=float, required=True,
-                        help='how long faults are injected (the last leg then finishes)')
+                        help='how long faults are injected (longer, up to twice, until '
+                        'every kind was injected once; the last leg then finishes)')
     parser.add_argument('--policy-dir', help='an optimised policy directory of the paper '
                         'workspace (default: train one into --train-dir)')
     parser.add_argument('--train-dir', default=os.path.join(ROOT, 'out', 'soak_policies'),
@@ -441,7 +442,13 @@ class Soak:
                                   'mission_restart') for t in slots])
             self.wait(min(10.0, duration / 4))
             k = 0
-            while time.monotonic() - t0 < duration and not self.failures:
+            # Past the duration only until every kind of fault has been injected once
+            # (at most as long again): on a loaded machine the restarts' waits for
+            # discovery took so long that a 2-minute run ended before its first spam.
+            while not self.failures and (
+                    time.monotonic() - t0 < duration
+                    or (min(self.faults.values()) == 0
+                        and time.monotonic() - t0 < 2 * duration)):
                 elapsed = time.monotonic() - t0
                 if restarts and restarts[0][0] <= elapsed:
                     kind = restarts.pop(0)[1]
