@@ -776,16 +776,16 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
                                 iter_limit=limit)
         except InfeasibleError as exc:
             j = getattr(exc, 'goal', None)
+            stalled = getattr(exc, 'stalled', False)
             if raised:
                 # raised margins went too far (in this call's rounds, or in an earlier
                 # fit's: the optimiser's constraints keep them): back to the base ones.
                 # A stall is not a proof, so only a DAQP verdict sets the ceiling.
-                if j is not None and not getattr(exc, 'stalled', False):
+                if j is not None and not stalled:
                     constraints.ceiling[j] = min(constraints.ceiling[j],
                                                  constraints.margins[j])
                 if log and j is not None:
-                    verdict = 'stalled' \
-                        if getattr(exc, 'stalled', False) else 'infeasible'
+                    verdict = 'stalled' if stalled else 'infeasible'
                     log(f'  QP {round_index}, goal {j + 1} of {len(goals)}: {verdict} at its '
                         f'raised margin {constraints.margins[j]:.4f} m/s: every goal back '
                         'to its base margin')
@@ -798,8 +798,8 @@ def solve_with_cuts(policy_template, waypoint, config, constraints, dense, fit=N
                 if getattr(exc, 'duals', None) is not None:
                     constraints.duals = exc.duals
                 if log:
-                    verdict = 'no clean solution (DAQP stalled)' \
-                        if getattr(exc, 'stalled', False) else 'infeasible'
+                    verdict = 'no clean solution (DAQP stalled)' if stalled \
+                        else 'infeasible'
                     log(f'  {verdict} for ({goals[j][0]:.2f}, {goals[j][1]:.2f}) at '
                         f'{2 * constraints.base[j]:.4f} m/s: margins lowered to '
                         f'{constraints.base[j]:.4f} m/s')
