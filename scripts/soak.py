@@ -445,9 +445,11 @@ class Soak:
             # Past the duration only until every kind of fault has been injected once
             # (at most as long again): on a loaded machine the restarts' waits for
             # discovery took so long that a 2-minute run ended before its first spam.
+            # With no restarts asked for, only the other kinds can be waited for.
+            kinds = FAULTS + (RESTARTS if restarts else ())
             while not self.failures and (
                     time.monotonic() - t0 < duration
-                    or (min(self.faults.values()) == 0
+                    or (min(self.faults[name] for name in kinds) == 0
                         and time.monotonic() - t0 < 2 * duration)):
                 elapsed = time.monotonic() - t0
                 if restarts and restarts[0][0] <= elapsed:
