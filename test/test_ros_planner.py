@@ -541,11 +541,14 @@ def test_startup_failures_exit_non_zero_with_one_clear_message(tmp_path, domain_
         'lookahead': {'policy_dir': trained_policy_dir, 'drive_mode': 'diff_drive',
                       'lookahead_offset': 0.1, 'goal_tolerance': 0.05},
     }
-    # Started together: each costs an interpreter start-up, not a discovery.
+    # Started together: each costs an interpreter start-up, not a discovery. Eight
+    # start-ups share two cores, so the hang guard is one deadline for the batch, not
+    # WAIT_S for the first: under load the first exit alone has taken 23-30 s.
+    deadline = time.monotonic() + len(cases) / 2 * WAIT_S
     procs = {name: _start_planner(tmp_path, domain_id, name, **params)
              for name, params in cases.items()}
     for name, proc in procs.items():
-        status = proc.wait(timeout=WAIT_S)
+        status = proc.wait(timeout=max(deadline - time.monotonic(), 1.0))
         out = proc.output()
         assert status == 1, f'{name}: status {status}\n{out}'
         assert out.count('cannot start:') == 1, f'{name}:\n{out}'
