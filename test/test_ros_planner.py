@@ -543,7 +543,8 @@ def test_startup_failures_exit_non_zero_with_one_clear_message(tmp_path, domain_
     }
     # Started together: each costs an interpreter start-up, not a discovery. Eight
     # start-ups share two cores, so the hang guard is one deadline for the batch, not
-    # WAIT_S for the first: under load the first exit alone has taken 23-30 s.
+    # WAIT_S for the first: beside two training jobs the eight took 22.5 s, and beside
+    # one job and a CI run the first had not exited after 30 s.
     deadline = time.monotonic() + len(cases) / 2 * WAIT_S
     procs = {name: _start_planner(tmp_path, domain_id, name, **params)
              for name, params in cases.items()}
