@@ -650,7 +650,8 @@ def main(argv=None):
             return 2
         print(header())
         for row in rows:
-            print(format_row(row) + f'  ({row["combined_from"]} parts)')
+            parts = 'part' if row['combined_from'] == 1 else 'parts'
+            print(format_row(row) + f'  ({row["combined_from"]} {parts})')
         if args.json:
             write_json({'args': vars(args), 'rows': rows}, args.json)
         return 0

@@ -198,6 +198,9 @@ def test_combine_refuses_parts_that_do_not_fit(tmp_path, capsys):
     assert BENCH['main'](['--combine', *map(str, files)]) == 0
     line = capsys.readouterr().out.splitlines()[1]
     assert 'only waypoints 1,2,3' in line and line.endswith('(2 parts)')
+    # one file alone is one part, said in the singular
+    assert BENCH['main'](['--combine', str(files[0])]) == 0
+    assert capsys.readouterr().out.splitlines()[1].endswith('only waypoints 1,2  (1 part)')
 
 
 def test_a_part_naming_an_unknown_waypoint_is_a_row_with_the_reason(capsys):
