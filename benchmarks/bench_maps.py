@@ -23,7 +23,8 @@ Progress goes to stderr, the table to stdout. ``--method initial`` trains the sa
 initial policies only (the feasibility question, minutes faster); ``--vstar-resolution``
 and ``--trials`` trade accuracy for time. ``--keep DIR`` keeps each map's policies in
 ``DIR/<map>``, so a map that trains for hours can be measured over several runs: each
-reuses what the runs before it finished.
+reuses what the runs before it finished. Ctrl-C ends a run with one line (exit status
+130) saying what was kept; no ``--json`` file is written for it.
 
 ``--waypoints 1,2`` trains (or reuses from ``--keep``) those waypoints only and judges
 what depends on them alone: the transitions into them (each column of the cost matrix
@@ -76,6 +77,31 @@ JUDGE_DT = 0.05
 
 def log(message):
     print(message, file=sys.stderr, flush=True)
+
+
+def interrupted_message(args, rows):
+    """The line Ctrl-C ends a run with: what was measured and what a rerun reuses.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The run's arguments (``keep`` and ``json`` are read).
+    rows : list of dict
+        The rows finished before the interrupt.
+
+    Returns
+    -------
+    str
+        One line; no JSON is written for an interrupted run.
+    """
+    done = f'{len(rows)} map{"" if len(rows) == 1 else "s"} finished'
+    if args.keep:
+        kept = (f'the waypoints finished, and the rounds finished of any in training, are kept '
+                f'in {args.keep}: the same command resumes them')
+    else:
+        kept = 'nothing is kept (no --keep)'
+    json_note = f', {args.json} not written' if args.json else ''
+    return f'bench_maps.py: interrupted ({done}{json_note}); {kept}'
 
 
 def narrowest_features(workspace, spacing=0.02, reach=1.0):
@@ -667,11 +693,15 @@ def main(argv=None):
         cache = args.cache or tmp
         print(header(), flush=True)
         rows = []
-        for k, name in enumerate(names):
-            log(f'--- {name} ({k + 1}/{len(names)})')
-            row = bench_map(name, args, cache)
-            rows.append(row)
-            print(format_row(row), flush=True)
+        try:
+            for k, name in enumerate(names):
+                log(f'--- {name} ({k + 1}/{len(names)})')
+                row = bench_map(name, args, cache)
+                rows.append(row)
+                print(format_row(row), flush=True)
+        except KeyboardInterrupt:
+            log(interrupted_message(args, rows))
+            return 130
     if not args.check:
         judged = [r for r in rows if r.get('feasible') is not None]
         ok = sum(bool(r.get('feasible')) for r in judged)

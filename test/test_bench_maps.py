@@ -3,6 +3,9 @@
 import json
 import os
 import runpy
+import signal
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -93,6 +96,41 @@ def test_a_kept_map_is_trained_once_and_judged_again_the_same(tmp_path, capsys):
     for key in ('s_per_waypoint', 'worst_margin', 'cost_ratio_mean', 'cost_ratio_worst'):
         assert second[key] == first[key], key
     assert second['train_s'] < first['train_s']
+
+
+def test_ctrl_c_ends_a_run_with_one_line_and_keeps_the_finished_waypoints(tmp_path):
+    keep = tmp_path / 'kept'
+    out = tmp_path / 'rows.json'
+    # sent once the second waypoint has begun (one job: the first one's checkpoint is
+    # written by then), the interrupt lands in training: the initial policies of the paper
+    # map's other waypoints take seconds, the signal milliseconds
+    proc = subprocess.Popen(
+        [sys.executable, os.path.join(ROOT, 'benchmarks', 'bench_maps.py'), '--maps', 'paper',
+         '--method', 'initial', '--trials', '20', '--keep', str(keep), '--json', str(out)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env=dict(os.environ, PYTHONPATH=ROOT))
+    lines = []
+    try:
+        for line in proc.stderr:
+            lines.append(line)
+            if '[waypoint 2]' in line:
+                break
+        proc.send_signal(signal.SIGINT)
+        _, rest = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    err = ''.join(lines) + rest
+    assert proc.returncode == 130, err
+    assert 'Traceback' not in err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith('bench_maps.py: interrupted (0 maps finished'), last
+    assert str(keep) in last and 'not written' in last
+    assert not out.exists()
+    # the waypoint finished before the interrupt is kept for the next run
+    checkpoint = json.loads((keep / 'paper' / 'checkpoint.json').read_text())
+    assert '1' in {str(w['id']) for w in checkpoint['waypoints']}
 
 
 def test_a_part_of_a_map_judges_the_same_columns_and_pairs_as_the_whole(tmp_path, capsys):
