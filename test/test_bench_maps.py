@@ -98,6 +98,13 @@ def test_a_kept_map_is_trained_once_and_judged_again_the_same(tmp_path, capsys):
     assert second['train_s'] < first['train_s']
 
 
+def _default_sigint():
+    # a test run started in the background by a non-interactive shell (a CI runner, or
+    # `.ci/run &`) inherits SIGINT ignored, and Python then installs no KeyboardInterrupt
+    # handler: the child gets the disposition a terminal's Ctrl-C meets
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_ends_a_run_with_one_line_and_keeps_the_finished_waypoints(tmp_path):
     keep = tmp_path / 'kept'
     out = tmp_path / 'rows.json'
@@ -108,7 +115,7 @@ def test_ctrl_c_ends_a_run_with_one_line_and_keeps_the_finished_waypoints(tmp_pa
         [sys.executable, os.path.join(ROOT, 'benchmarks', 'bench_maps.py'), '--maps', 'paper',
          '--method', 'initial', '--trials', '20', '--keep', str(keep), '--json', str(out)],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env=dict(os.environ, PYTHONPATH=ROOT))
+        env=dict(os.environ, PYTHONPATH=ROOT), preexec_fn=_default_sigint)
     lines = []
     try:
         for line in proc.stderr:
