@@ -79,6 +79,11 @@ def log(message):
     print(message, file=sys.stderr, flush=True)
 
 
+def counted(count, noun):
+    """``'1 part'``, ``'2 parts'``: a count and its noun (plural with an ``s``)."""
+    return f'{count} {noun}{"" if count == 1 else "s"}'
+
+
 def interrupted_message(args, rows):
     """The line Ctrl-C ends a run with: what was measured and what a rerun reuses.
 
@@ -94,7 +99,7 @@ def interrupted_message(args, rows):
     str
         One line; no JSON is written for an interrupted run.
     """
-    done = f'{len(rows)} map{"" if len(rows) == 1 else "s"} finished'
+    done = f'{counted(len(rows), "map")} finished'
     if args.keep:
         kept = (f'the waypoints finished, and the rounds finished of any in training, are kept '
                 f'in {args.keep}: the same command resumes them')
@@ -676,8 +681,7 @@ def main(argv=None):
             return 2
         print(header())
         for row in rows:
-            parts = 'part' if row['combined_from'] == 1 else 'parts'
-            print(format_row(row) + f'  ({row["combined_from"]} {parts})')
+            print(format_row(row) + f'  ({counted(row["combined_from"], "part")})')
         if args.json:
             write_json({'args': vars(args), 'rows': rows}, args.json)
         return 0
