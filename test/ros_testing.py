@@ -22,6 +22,7 @@ import fcntl
 import json
 import os
 import threading
+import traceback
 import time
 
 import pytest
@@ -131,6 +132,25 @@ class Collector:
         return tuple(found)
 
 
+def _shutdown_race(error):
+    """Whether ``error`` is one of the races of Jazzy's executor shutdown, not the test's.
+
+    Two are known. A callback's task that ends after ``Executor.shutdown`` has destroyed
+    the guard condition raises ``InvalidHandle`` ("cannot use Destroyable because
+    destruction was requested"). A task the executor made after shutdown had set its guard
+    to None raises ``AttributeError`` on ``None.trigger()`` inside rclpy's own handler (CI
+    on 768f820 failed on it in test_ros_sim's teardown). Both are told apart from a test's
+    error by where they were raised, so a test's own AttributeError still fails the test.
+    """
+    if 'destruction was requested' in str(error):
+        return True
+    if isinstance(error, AttributeError) and "'trigger'" in str(error):
+        frames = traceback.extract_tb(error.__traceback__)
+        return bool(frames) and frames[-1].filename.endswith(
+            os.path.join('rclpy', 'executors.py'))
+    return False
+
+
 class RosHarness:
     """An rclpy context on its own domain, with a probe node spun in a thread.
 
@@ -164,6 +184,9 @@ class RosHarness:
         except (ExternalShutdownException, _rclpy.RCLError):
             # Raised when the context is shut down under the spinning executor.
             pass
+        except Exception as error:
+            if not _shutdown_race(error):
+                raise
 
     def add_node(self, node):
         """Spin another node (created with ``context=harness.context``) in the thread."""
@@ -199,7 +222,7 @@ class RosHarness:
             waiter.join(timeout=WAIT_S)
         for task in list(getattr(self.executor, '_futures', ())):
             error = task.exception() if task.done() else None
-            if error is not None and 'destruction was requested' not in str(error):
+            if error is not None and not _shutdown_race(error):
                 raise error
         for node in self._nodes:
             node.destroy_node()

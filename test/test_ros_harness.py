@@ -35,3 +35,33 @@ def test_close_waits_for_the_callbacks_still_running():
     with lock:
         assert record['errors'] == []
         assert record['finished'] == record['started']
+
+
+def test_the_guard_race_of_shutdown_is_told_apart_from_a_tests_error():
+    # The race CI hit in test_ros_sim's teardown, made deterministic: a handler the
+    # executor makes after shutdown has set its guard to None fails inside rclpy.
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from ros_testing import _shutdown_race
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=allocate_domain_id())
+    try:
+        node = rclpy.create_node('guard_race', context=context)
+        timer = node.create_timer(10.0, lambda: None)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        executor.shutdown()
+        task = executor._make_handler(timer, node, lambda entity: None)
+        task()
+        error = task.exception()
+        assert isinstance(error, AttributeError)
+        assert _shutdown_race(error)
+        try:
+            None.trigger()
+        except AttributeError as own:
+            assert not _shutdown_race(own)
+        assert not _shutdown_race(ValueError('trigger'))
+        node.destroy_node()
+    finally:
+        context.try_shutdown()
