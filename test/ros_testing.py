@@ -22,8 +22,8 @@ import fcntl
 import json
 import os
 import threading
-import traceback
 import time
+import traceback
 
 import pytest
 
@@ -139,8 +139,9 @@ def _shutdown_race(error):
     the guard condition raises ``InvalidHandle`` ("cannot use Destroyable because
     destruction was requested"). A task the executor made after shutdown had set its guard
     to None raises ``AttributeError`` on ``None.trigger()`` inside rclpy's own handler (CI
-    on 768f820 failed on it in test_ros_sim's teardown). Both are told apart from a test's
-    error by where they were raised, so a test's own AttributeError still fails the test.
+    on 768f820 failed on it in test_ros_sim's teardown). The first is told by its message,
+    which only rclpy's handles give; the second by the frame it was raised in, rclpy's
+    ``executors.py``, so a test's own AttributeError still fails the test.
     """
     if 'destruction was requested' in str(error):
         return True
